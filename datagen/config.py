@@ -1,0 +1,96 @@
+"""Typed configs of the datagen package's two stages: `objects` and `datagen`.
+
+Defaults are the paper's setup; the `cpu` and `smoke` presets override some of them. Each field's
+`help` metadata is its documentation (printed by `pipelines config STAGE`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+
+def _help(default, text: str):
+    return field(default=default, metadata={"help": text})
+
+
+@dataclass(frozen=True)
+class ObjectsConfig:
+    """Which object set to decompose, and how (coacd)."""
+
+    set: str = _help("parts", "object set: a built-in one (parts, blocks) or one imported into objects_root")
+    objects_root: str = _help("data/objects", "folder holding imported object sets (one sub-folder each)")
+    coacd_threshold: float = _help(0.05, "coacd concavity threshold (lower: more, tighter hulls)")
+    max_convex_hulls: int = _help(16, "most convex hulls per object (-1: no limit)")
+    max_hull_vertices: int = _help(32, "most vertices per hull (MuJoCo's maxhullvert; collision cost grows with it)")
+    preprocess_resolution: int = _help(50, "coacd manifold pre-processing voxel resolution")
+    sample_resolution: int = _help(2000, "coacd surface sampling resolution")
+    coacd_seed: int = _help(0, "coacd's random seed (decomposition is deterministic given it)")
+    workers: int = _help(0, "parallel decomposition processes (0: one per CPU core)")
+
+    def __post_init__(self) -> None:
+        if not 0.01 <= self.coacd_threshold <= 1.0:
+            raise ValueError(f"coacd_threshold must be in [0.01, 1], got {self.coacd_threshold}")
+        if self.max_convex_hulls == 0 or self.max_convex_hulls < -1:
+            raise ValueError(f"max_convex_hulls must be -1 or >= 1, got {self.max_convex_hulls}")
+        if not 4 <= self.max_hull_vertices <= 256:
+            raise ValueError(f"max_hull_vertices must be in [4, 256], got {self.max_hull_vertices}")
+        if self.workers < 0:
+            raise ValueError(f"workers must be >= 0 (0: all cores), got {self.workers}")
+
+
+@dataclass(frozen=True)
+class DatagenConfig:
+    """Heap generation, rendering and dataset writing."""
+
+    scenes: int = _help(12_500, "number of scenes in the dataset (the paper: 12,500)")
+    objects: str = _help("parts", "object set the heaps are made of (the objects stage decomposes it)")
+    image_size: int = _help(1024, "depth image width and height in pixels")
+    min_objects: int = _help(24, "fewest objects dropped into a scene")
+    max_objects: int = _help(32, "most objects dropped into a scene")
+    workers: int = _help(0, "scene-generating processes (0: one per CPU core)")
+    shard_size: int = _help(50, "scenes per shard (the unit of resume)")
+    split_fractions: tuple[float, float, float] = _help(
+        (0.8, 0.1, 0.1), "train, val, test fractions of the scenes (deterministic split)"
+    )
+    write_rgb: bool = _help(False, "also write a flat-shaded colour image per scene")
+    depth_scale_m: float = _help(1e-4, "metres per unit of the uint16 depth PNGs (1e-4: 0.1 mm)")
+    # Workspace and camera.
+    workspace_size_m: float = _help(0.448, "side of the square workspace (VPG's 0.448 m)")
+    drop_region_m: float = _help(0.22, "side of the centred square over which objects are dropped")
+    camera_height_m: float = _help(0.75, "height of the top-view camera above the table")
+    camera_fov_deg: float = _help(35.0, "vertical (= horizontal) field of view of the camera")
+    # Physics (measured settings, design section 6).
+    timestep_s: float = _help(0.005, "physics timestep")
+    drop_clearance_m: float = _help(0.02, "gap between a dropped object's bounding sphere and the heap top")
+    settle_linear_velocity_m_s: float = _help(0.02, "an object is settled below this speed")
+    settle_angular_velocity_rad_s: float = _help(0.5, "... and below this angular speed")
+    settle_max_steps: int = _help(600, "most physics steps spent settling after each drop")
+    final_settle_max_steps: int = _help(1500, "most physics steps of the final settle")
+    max_penetration_m: float = _help(0.005, "a scene whose deepest contact penetration exceeds this is rejected")
+    max_scene_attempts: int = _help(8, "attempts (fresh derived seeds) before a scene is a hard error")
+
+    def __post_init__(self) -> None:
+        if self.scenes < 1:
+            raise ValueError(f"scenes must be >= 1, got {self.scenes}")
+        if not 16 <= self.image_size <= 4096:
+            raise ValueError(f"image_size must be in [16, 4096], got {self.image_size}")
+        if not 1 <= self.min_objects <= self.max_objects:
+            raise ValueError(
+                f"need 1 <= min_objects <= max_objects, got {self.min_objects} and {self.max_objects}"
+            )
+        if self.workers < 0 or self.shard_size < 1:
+            raise ValueError("workers must be >= 0 (0: all cores) and shard_size >= 1")
+        if len(self.split_fractions) != 3 or min(self.split_fractions) < 0 or (
+            abs(sum(self.split_fractions) - 1.0) > 1e-6
+        ):
+            raise ValueError(
+                f"split_fractions must be 3 non-negative numbers summing to 1, got {self.split_fractions}"
+            )
+        if not 0 < self.drop_region_m <= self.workspace_size_m:
+            raise ValueError("drop_region_m must be in (0, workspace_size_m]")
+        if not 1e-5 <= self.depth_scale_m <= 1e-2:
+            raise ValueError(f"depth_scale_m must be in [1e-5, 1e-2], got {self.depth_scale_m}")
+        if not 1.0 <= self.camera_fov_deg <= 120.0:
+            raise ValueError(f"camera_fov_deg must be in [1, 120], got {self.camera_fov_deg}")
+        if self.timestep_s <= 0 or self.timestep_s > 0.02:
+            raise ValueError(f"timestep_s must be in (0, 0.02], got {self.timestep_s}")

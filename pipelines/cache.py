@@ -1,0 +1,139 @@
+"""Fingerprints, code versions, atomic files and run locks.
+
+A stage's fingerprint is the sha256 of canonical JSON over its name, its resolved config keys,
+its upstream fingerprints, extra input hashes and the code version of the packages it runs, so a
+completed run can be found again and reused exactly when nothing it depends on changed.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import functools
+import hashlib
+import importlib.metadata
+import importlib.util
+import json
+import os
+import tempfile
+from collections.abc import Iterator, Mapping
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+from pipelines.errors import StageError
+
+DIST_NAME = "push-to-see"
+
+
+def canonical_json(obj: Any) -> str:
+    """JSON with sorted keys and no whitespace: the same data always gives the same text."""
+    return json.dumps(obj, sort_keys=True, separators=(",", ":"), ensure_ascii=True, allow_nan=False)
+
+
+def sha256_text(text: str) -> str:
+    return hashlib.sha256(text.encode("utf-8")).hexdigest()
+
+
+def fingerprint(
+    stage: str,
+    config: Mapping[str, Any],
+    upstream: Mapping[str, str],
+    code: Mapping[str, Any],
+    inputs: Mapping[str, Any] | None = None,
+) -> str:
+    """sha256 hex digest identifying one stage run (see module docstring)."""
+    payload = {
+        "stage": stage,
+        "config": config,
+        "upstream": dict(upstream),
+        "code": dict(code),
+        "inputs": dict(inputs or {}),
+    }
+    return sha256_text(canonical_json(payload))
+
+
+def source_hash(package_dir: Path) -> str:
+    """sha256 over every .py file of a package folder (relative path and bytes, in sorted order)."""
+    digest = hashlib.sha256()
+    for path in sorted(package_dir.rglob("*.py")):
+        if "__pycache__" in path.parts:
+            continue
+        digest.update(path.relative_to(package_dir).as_posix().encode())
+        digest.update(b"\0")
+        digest.update(path.read_bytes())
+        digest.update(b"\0")
+    return digest.hexdigest()
+
+
+def package_dir(package: str) -> Path:
+    """The folder of an importable top-level package, found without importing it."""
+    spec = importlib.util.find_spec(package)
+    if spec is None or not spec.submodule_search_locations:
+        raise StageError(f"package '{package}' cannot be found; is the toolkit installed (make install)?")
+    return Path(next(iter(spec.submodule_search_locations)))
+
+
+@functools.lru_cache(maxsize=None)
+def code_version(package: str) -> dict[str, str]:
+    """{"version": distribution version, "source_sha256": hash of the package's source}."""
+    try:
+        version = importlib.metadata.version(DIST_NAME)
+    except importlib.metadata.PackageNotFoundError:
+        version = "unknown"
+    return {"version": version, "source_sha256": source_hash(package_dir(package))}
+
+
+# --------------------------------------------------------------------------- atomic files
+
+
+def write_bytes_atomic(path: Path, data: bytes) -> None:
+    """Write to a temporary name in the same folder, fsync, then rename over `path`: readers see
+    the old file or the new one, never a torn one, even after kill -9."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def write_json_atomic(path: Path, obj: Any, indent: int | None = 2) -> None:
+    # Serialise first: a value that cannot be written must not touch the existing file.
+    text = json.dumps(obj, indent=indent, sort_keys=False, allow_nan=False)
+    write_bytes_atomic(path, (text + "\n").encode("utf-8"))
+
+
+def read_json(path: Path) -> Any | None:
+    """The JSON in `path`, or None when the file does not exist."""
+    try:
+        return json.loads(Path(path).read_text("utf-8"))
+    except FileNotFoundError:
+        return None
+
+
+# --------------------------------------------------------------------------- run locks
+
+
+@contextmanager
+def exclusive_run(run_dir: Path, stage: str) -> Iterator[None]:
+    """Hold an advisory lock on a run folder so two processes never run the same stage run.
+    The kernel drops the lock when the process dies, even by kill -9."""
+    run_dir.mkdir(parents=True, exist_ok=True)
+    fd = os.open(run_dir / ".runlock", os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise StageError(
+                f"stage '{stage}' is already running in another process ({run_dir}). "
+                "Wait for it to finish, or stop it, then run again."
+            ) from None
+        yield
+    finally:
+        os.close(fd)

@@ -1,0 +1,235 @@
+"""`pipelines`: the command line of the toolkit.
+
+Expected errors (a bad config, a missing input, a stage not built yet) print one paragraph and
+exit with status 2; anything else is a bug and keeps its traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from pipelines import config as config_mod
+from pipelines import runner
+from pipelines.errors import PipelineError
+from pipelines.stages import STAGES
+
+EXIT_EXPECTED_ERROR = 2
+EXIT_INTERRUPTED = 130
+
+
+def _expected_errors() -> tuple[type[BaseException], ...]:
+    from datagen.errors import DatagenError
+
+    return (PipelineError, DatagenError)
+
+
+def _add_config_args(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--preset",
+        default=config_mod.DEFAULT_PRESET,
+        help=f"config preset ({', '.join(config_mod.available_presets())}; default %(default)s)",
+    )
+    parser.add_argument(
+        "--config", action="append", default=[], metavar="FILE", help="TOML config file (repeatable)"
+    )
+    parser.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        dest="overrides",
+        metavar="KEY=VALUE",
+        help="override one key, e.g. --set datagen.scenes=200 (repeatable)",
+    )
+
+
+def _load(args: argparse.Namespace):
+    return config_mod.load_config(args.preset, args.config, args.overrides)
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    cfg = _load(args)
+    runner.run_stage(STAGES, cfg, args.stage, force=args.force, dry_run=args.dry_run)
+    return 0
+
+
+def _cmd_status(args: argparse.Namespace) -> int:
+    rows = runner.status(STAGES, _load(args))
+    if args.json:
+        out = [
+            {
+                "stage": r.name,
+                "state": r.state if r.stage.built else "not built",
+                "fingerprint": r.fingerprint,
+                "run_dir": str(r.run_dir),
+                "progress": r.progress,
+            }
+            for r in rows
+        ]
+        print(json.dumps(out, indent=2))
+        return 0
+    for r in rows:
+        print(runner.describe(r) if r.stage.built else f"{r.name:<14} {'not built':<11} (planned)")
+    return 0
+
+
+def _cmd_list(args: argparse.Namespace) -> int:
+    for stage in STAGES:
+        up = ", ".join(stage.upstream) or "-"
+        built = "" if stage.built else "  [not built yet]"
+        print(f"{stage.name:<14} {stage.description} (upstream: {up}){built}")
+    return 0
+
+
+def _cmd_config(args: argparse.Namespace) -> int:
+    cfg = _load(args)
+    if args.stage == "all":
+        print(config_mod.to_toml(cfg), end="")
+        return 0
+    stage = STAGES[args.stage]
+    if not stage.config_keys:
+        print(f"# stage '{stage.name}' has no config section yet (not built)")
+        return 0
+    print(f"# resolved config of stage '{stage.name}' (preset {args.preset})")
+    print(config_mod.to_toml(cfg, stage.config_keys), end="")
+    return 0
+
+
+def _cmd_objects(args: argparse.Namespace) -> int:
+    from datagen import objects
+
+    cfg = _load(args).objects
+    if args.objects_cmd == "import":
+        report = objects.import_folder(
+            Path(args.dir),
+            args.name,
+            Path(cfg.objects_root),
+            scale=args.scale,
+            target_size_m=args.target_size,
+            strict=args.strict,
+            density_kg_m3=args.density,
+        )
+        for name in report.imported:
+            print(f"imported {name}")
+        for path, reason in report.rejected:
+            print(f"rejected {path}: {reason}")
+        print(f"set '{args.name}': {len(report.imported)} objects -> {report.manifest_path}")
+        return 0 if report.imported else EXIT_EXPECTED_ERROR
+    if args.objects_cmd == "list":
+        for name, count, source in objects.list_sets(Path(cfg.objects_root)):
+            print(f"{name:<16} {count:>3} objects  ({source})")
+        return 0
+    if args.objects_cmd == "show":
+        from datagen import viz
+
+        out = Path(args.out or f"{args.name}_objects.png")
+        paths = viz.show_object_set(args.name, _load(args), out)
+        for path in paths:
+            print(f"wrote {path}")
+        return 0
+    raise AssertionError(args.objects_cmd)
+
+
+def _cmd_validate(args: argparse.Namespace) -> int:
+    from datagen.writer import validate_dataset
+
+    report = validate_dataset(Path(args.dataset))
+    print(report.summary())
+    return 0 if report.ok else 1
+
+
+def _cmd_view(args: argparse.Namespace) -> int:
+    from datagen import viz
+
+    for path in viz.view_scene(Path(args.dataset), args.scene, Path(args.out) if args.out else None):
+        print(f"wrote {path}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="pipelines",
+        description="Push-to-See toolkit: cached, resumable stages (objects -> datagen -> ...).",
+    )
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("run", help="run a stage and whatever upstream stage is missing")
+    p.add_argument("stage", help="stage name (see `pipelines list`)")
+    p.add_argument("--force", action="store_true", help="rerun the stage even if it is complete")
+    p.add_argument("--dry-run", action="store_true", help="print the plan, run nothing")
+    _add_config_args(p)
+    p.set_defaults(func=_cmd_run)
+
+    p = sub.add_parser("status", help="every stage's state for a config: missing, partial, complete")
+    p.add_argument("--json", action="store_true", help="machine-readable output")
+    _add_config_args(p)
+    p.set_defaults(func=_cmd_status)
+
+    p = sub.add_parser("list", help="the stages and their upstream stages")
+    p.set_defaults(func=_cmd_list)
+
+    p = sub.add_parser("config", help="print a stage's resolved config as TOML")
+    p.add_argument("stage", help="stage name, or 'all'")
+    _add_config_args(p)
+    p.set_defaults(func=_cmd_config)
+
+    p = sub.add_parser("objects", help="object sets: import, list, show")
+    osub = p.add_subparsers(dest="objects_cmd", required=True)
+    q = osub.add_parser("import", help="turn a folder of meshes into an object set")
+    q.add_argument("dir", help="folder of meshes (obj, stl, ply, glb, gltf, off)")
+    q.add_argument("--name", required=True, help="name of the new object set")
+    size = q.add_mutually_exclusive_group()
+    size.add_argument("--scale", type=float, default=None, help="multiply coordinates by S (e.g. 0.001 for mm)")
+    size.add_argument(
+        "--target-size", type=float, default=None, metavar="METRES", help="scale each object to this largest extent"
+    )
+    q.add_argument("--density", type=float, default=1200.0, help="density in kg/m^3 (default %(default)s)")
+    q.add_argument("--strict", action="store_true", help="stop at the first unusable mesh")
+    _add_config_args(q)
+    q = osub.add_parser("list", help="the object sets with their object counts")
+    _add_config_args(q)
+    q = osub.add_parser("show", help="contact sheet PNG (hulls coloured) and a rerun recording")
+    q.add_argument("name", help="object set name")
+    q.add_argument("--out", default=None, help="PNG path (default NAME_objects.png); the .rrd goes beside it")
+    _add_config_args(q)
+    p.set_defaults(func=_cmd_objects)
+
+    p = sub.add_parser("validate", help="check a dataset: COCO rules, RLEs, files, split counts")
+    p.add_argument("dataset", help="dataset folder (holds dataset.json)")
+    p.set_defaults(func=_cmd_validate)
+
+    p = sub.add_parser("view", help="rerun recording and overlay PNG of one scene")
+    p.add_argument("dataset", help="dataset folder")
+    p.add_argument("--scene", type=int, required=True, help="scene index")
+    p.add_argument("--out", default=None, help="recording path (FILE.rrd); the PNG goes beside it")
+    p.set_defaults(func=_cmd_view)
+    return parser
+
+
+def _setup_logging() -> None:
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(logging.Formatter("%(message)s"))
+    root = logging.getLogger()
+    root.addHandler(handler)
+    root.setLevel(logging.INFO)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    _setup_logging()
+    try:
+        return args.func(args)
+    except _expected_errors() as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_EXPECTED_ERROR
+    except KeyboardInterrupt:
+        print("interrupted: run the same command again to resume.", file=sys.stderr)
+        return EXIT_INTERRUPTED
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,360 @@
+"""The stage graph: fingerprints, plans, and running a stage with its missing upstream stages.
+
+A run of stage S lives in `<run_root>/<S>/<fingerprint[:16]>/`. Its `lock.json` says what it is
+(stage, full fingerprint, resolved config, upstream fingerprints, code version) and how it went
+(status running / complete / failed / interrupted, times). A run is complete only when its lock
+says so; anything else is partial and the next `pipelines run` resumes it in place through the
+stage's own checkpoints (the runner calls the stage again on the same folder).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib
+import logging
+import os
+import shutil
+import socket
+import time
+from collections.abc import Callable, Iterable, Mapping
+from dataclasses import dataclass
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any
+
+from pipelines import cache
+from pipelines.config import to_plain
+from pipelines.errors import StageError
+
+log = logging.getLogger("pipelines")
+
+FINGERPRINT_DIR_CHARS = 16  # 64 bits of the digest name the folder; the lock holds all of it
+
+
+@dataclass
+class StageContext:
+    """What a stage's run function receives."""
+
+    stage: str
+    config: Any  # the root config (frozen)
+    run_dir: Path  # the stage's own output folder; resume state lives here
+    upstream: dict[str, Path]  # upstream stage name -> its completed run folder
+    cache_dir: Path  # content-addressed cache shared by all runs
+    log: logging.Logger
+    _last_progress: float = 0.0
+
+    def report_progress(self, done: int, total: int, unit: str, force: bool = False) -> None:
+        """Record progress for `pipelines status` (written at most once a second)."""
+        now = time.monotonic()
+        if not force and now - self._last_progress < 1.0 and done < total:
+            return
+        self._last_progress = now
+        cache.write_json_atomic(
+            self.run_dir / "progress.json", {"done": done, "total": total, "unit": unit}, indent=None
+        )
+
+
+@dataclass(frozen=True)
+class Stage:
+    """One node of the stage graph."""
+
+    name: str
+    description: str
+    upstream: tuple[str, ...] = ()
+    config_keys: tuple[str, ...] = ()  # top-level config fields the stage reads (fingerprinted)
+    code_packages: tuple[str, ...] = ()  # packages whose source is part of the fingerprint
+    # "module:function" (imported only when the stage runs) or a callable; None: not built yet.
+    entry: str | Callable[[StageContext], None] | None = None
+    # The config the upstream stages are resolved with (e.g. datagen names its object set).
+    upstream_config: Callable[[Any], Any] | None = None
+    # Extra content the fingerprint covers (e.g. hashes of a user's imported meshes).
+    inputs: Callable[[Any], Mapping[str, Any]] | None = None
+
+    @property
+    def built(self) -> bool:
+        return self.entry is not None
+
+    def resolve_entry(self) -> Callable[[StageContext], None]:
+        if self.entry is None:
+            raise StageError(
+                f"stage '{self.name}' is not built yet ({self.description}); "
+                "it is planned in the issue tracker. Nothing was run."
+            )
+        if callable(self.entry):
+            return self.entry
+        module, _, func = self.entry.partition(":")
+        return getattr(importlib.import_module(module), func)
+
+
+class StageRegistry:
+    """A named, acyclic set of stages."""
+
+    def __init__(self, stages: Iterable[Stage]):
+        self.stages: dict[str, Stage] = {}
+        for stage in stages:
+            if stage.name in self.stages:
+                raise ValueError(f"stage '{stage.name}' registered twice")
+            for up in stage.upstream:
+                if up not in self.stages:
+                    raise ValueError(f"stage '{stage.name}' names unknown or later upstream '{up}'")
+            self.stages[stage.name] = stage
+
+    def __getitem__(self, name: str) -> Stage:
+        try:
+            return self.stages[name]
+        except KeyError:
+            import difflib
+
+            ranked = difflib.get_close_matches(name, self.stages, n=len(self.stages), cutoff=0.0)
+            raise StageError(f"unknown stage '{name}'. Stages: {', '.join(ranked)}.") from None
+
+    def __iter__(self):
+        return iter(self.stages.values())
+
+
+@dataclass(frozen=True)
+class PlannedStage:
+    stage: Stage
+    fingerprint: str
+    run_dir: Path
+    config: Any  # the config this stage is resolved with
+    upstream: dict[str, str]  # upstream name -> fingerprint
+    state: str  # missing / partial / failed / interrupted / complete
+    progress: dict | None = None
+    lock: dict | None = None
+
+    @property
+    def name(self) -> str:
+        return self.stage.name
+
+
+def _config_section(config: Any, keys: Iterable[str]) -> dict[str, Any]:
+    return {key: to_plain(getattr(config, key)) for key in keys}
+
+
+def _state_of(run_dir: Path, fingerprint: str) -> tuple[str, dict | None, dict | None]:
+    lock = cache.read_json(run_dir / "lock.json")
+    progress = cache.read_json(run_dir / "progress.json")
+    if lock is None:
+        return ("partial" if run_dir.exists() else "missing"), None, progress
+    if lock.get("fingerprint") != fingerprint:  # a 64-bit prefix collision: never reuse it
+        raise StageError(f"{run_dir} holds another run (fingerprint {lock.get('fingerprint')}).")
+    status = lock.get("status")
+    if status == "complete":
+        return "complete", lock, progress
+    if status == "running" and not _pid_alive(lock.get("pid"), lock.get("host")):
+        status = "partial"  # its process died (kill -9, power loss) without saying so
+    return status, lock, progress
+
+
+def _pid_alive(pid: int | None, host: str | None) -> bool:
+    if not pid or host != socket.gethostname():
+        return False
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def upstream_closure(registry: StageRegistry, name: str) -> list[str]:
+    """`name` and every stage it depends on, upstream first."""
+    order: list[str] = []
+
+    def visit(stage_name: str) -> None:
+        for up in registry[stage_name].upstream:
+            visit(up)
+        if stage_name not in order:
+            order.append(stage_name)
+
+    visit(name)
+    return order
+
+
+def plan_stage(registry: StageRegistry, config: Any, name: str) -> list[PlannedStage]:
+    """The target stage and all its upstream stages in run order, each with its state."""
+    order: list[PlannedStage] = []
+    seen: dict[tuple[str, str], PlannedStage] = {}
+
+    def visit(stage_name: str, cfg: Any) -> PlannedStage:
+        stage = registry[stage_name]
+        up_cfg = stage.upstream_config(cfg) if stage.upstream_config else cfg
+        upstream = {up: visit(up, up_cfg).fingerprint for up in stage.upstream}
+        code = {pkg: cache.code_version(pkg) for pkg in stage.code_packages}
+        inputs = dict(stage.inputs(cfg)) if stage.inputs else {}
+        fp = cache.fingerprint(stage.name, _config_section(cfg, stage.config_keys), upstream, code, inputs)
+        key = (stage.name, fp)
+        if key in seen:
+            return seen[key]
+        run_dir = Path(cfg.run_root) / stage.name / fp[:FINGERPRINT_DIR_CHARS]
+        state, lock, progress = _state_of(run_dir, fp)
+        planned = PlannedStage(stage, fp, run_dir, cfg, upstream, state, progress, lock)
+        seen[key] = planned
+        order.append(planned)
+        return planned
+
+    visit(name, config)
+    return order
+
+
+def describe(planned: PlannedStage) -> str:
+    """One line for a planned stage's state."""
+    text = f"{planned.name:<14} {planned.state:<11} {planned.run_dir}"
+    if planned.state != "complete" and planned.progress:
+        p = planned.progress
+        text += f"  ({p['done']}/{p['total']} {p['unit']})"
+    return text
+
+
+def _now() -> str:
+    return datetime.now(timezone.utc).isoformat(timespec="seconds")
+
+
+def _write_lock(planned: PlannedStage, **fields: Any) -> dict:
+    lock = {
+        "stage": planned.name,
+        "fingerprint": planned.fingerprint,
+        "config": _config_section(planned.config, planned.stage.config_keys),
+        "upstream": planned.upstream,
+        "code_version": {pkg: cache.code_version(pkg) for pkg in planned.stage.code_packages},
+        **fields,
+    }
+    cache.write_json_atomic(planned.run_dir / "lock.json", lock)
+    return lock
+
+
+def _clear_run_dir(run_dir: Path) -> None:
+    """Empty a run folder for --force, keeping the lock file we hold."""
+    for child in run_dir.iterdir():
+        if child.name == ".runlock":
+            continue
+        if child.is_dir() and not child.is_symlink():
+            shutil.rmtree(child)
+        else:
+            child.unlink()
+
+
+def _execute(planned: PlannedStage, upstream_dirs: dict[str, Path], force: bool) -> None:
+    stage = planned.stage
+    entry = stage.resolve_entry()
+    with cache.exclusive_run(planned.run_dir, stage.name):
+        previous = cache.read_json(planned.run_dir / "lock.json") or {}
+        if force:
+            _clear_run_dir(planned.run_dir)
+            previous = {}
+        attempts = int(previous.get("attempts", 0)) + 1
+        started = time.time()
+        base = dict(
+            status="running",
+            started_at=previous.get("started_at", _now()),
+            attempt_started_at=_now(),
+            attempts=attempts,
+            pid=os.getpid(),
+            host=socket.gethostname(),
+        )
+        _write_lock(planned, **base)
+        handler = logging.FileHandler(planned.run_dir / "log.txt", encoding="utf-8")
+        handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
+        root = logging.getLogger()
+        root.addHandler(handler)
+        stage_log = logging.getLogger(f"pipelines.stage.{stage.name}")
+        if attempts > 1:
+            stage_log.info("resuming %s in %s (attempt %d)", stage.name, planned.run_dir, attempts)
+        ctx = StageContext(
+            stage=stage.name,
+            config=planned.config,
+            run_dir=planned.run_dir,
+            upstream=upstream_dirs,
+            cache_dir=Path(planned.config.cache_root),
+            log=stage_log,
+        )
+        try:
+            entry(ctx)
+        except KeyboardInterrupt:
+            _write_lock(planned, **{**base, "status": "interrupted", "ended_at": _now()})
+            raise
+        except BaseException as exc:
+            _write_lock(
+                planned,
+                **{**base, "status": "failed", "ended_at": _now(), "error": f"{type(exc).__name__}: {exc}"},
+            )
+            raise
+        finally:
+            root.removeHandler(handler)
+            handler.close()
+        duration = time.time() - started
+        _write_lock(
+            planned,
+            **{
+                **base,
+                "status": "complete",
+                "ended_at": _now(),
+                "duration_s": round(duration + float(previous.get("duration_s", 0.0)), 3),
+            },
+        )
+
+
+def run_stage(
+    registry: StageRegistry,
+    config: Any,
+    name: str,
+    force: bool = False,
+    dry_run: bool = False,
+    echo: Callable[[str], None] = print,
+) -> list[PlannedStage]:
+    """Run `name` and whatever upstream stage is not complete. `force` reruns `name` itself from
+    scratch (its upstream stages are reused when complete). Returns the plan as it was found."""
+    for stage_name in upstream_closure(registry, name):
+        if not registry[stage_name].built:
+            registry[stage_name].resolve_entry()  # raises: say so before anything runs
+    plan = plan_stage(registry, config, name)
+    done_dirs: dict[str, Path] = {}
+    for planned in plan:
+        is_target = planned.name == name
+        rerun = is_target and force
+        if planned.state == "complete" and not rerun:
+            echo(f"skip {planned.name}: complete with the same fingerprint ({planned.run_dir})")
+            done_dirs[planned.name] = planned.run_dir
+            continue
+        verb = {"missing": "run", "complete": "rerun (--force)"}.get(planned.state, "resume")
+        if rerun and planned.state != "complete":
+            verb = "rerun (--force)"
+        if dry_run:
+            echo(f"would {verb} {planned.name} -> {planned.run_dir}")
+            done_dirs[planned.name] = planned.run_dir
+            continue
+        echo(f"{verb} {planned.name} -> {planned.run_dir}")
+        upstream_dirs = {up: done_dirs[up] for up in planned.stage.upstream}
+        _execute(planned, upstream_dirs, force=rerun)
+        done_dirs[planned.name] = planned.run_dir
+    return plan
+
+
+def status(registry: StageRegistry, config: Any) -> list[PlannedStage]:
+    """Every stage's state for this config (each resolved with its own upstream chain)."""
+    rows: dict[str, PlannedStage] = {}
+    for stage in registry:
+        for planned in plan_stage(registry, config, stage.name):
+            if planned.name == stage.name:
+                rows[stage.name] = planned
+    return list(rows.values())
+
+
+def replace_section(config: Any, section: str, **changes: Any) -> Any:
+    """`config` with some keys of one section changed (configs are frozen)."""
+    return dataclasses.replace(config, **{section: dataclasses.replace(getattr(config, section), **changes)})
+
+
+__all__ = [
+    "PlannedStage",
+    "Stage",
+    "StageContext",
+    "StageRegistry",
+    "describe",
+    "plan_stage",
+    "replace_section",
+    "run_stage",
+    "status",
+]

@@ -1,0 +1,61 @@
+"""The toolkit's stage graph (design section 5)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from pipelines.runner import Stage, StageRegistry, replace_section
+
+
+def _objects_of_datagen(config: Any) -> Any:
+    # datagen names its object set; the upstream `objects` run is the one for that set.
+    return replace_section(config, "objects", set=config.datagen.objects)
+
+
+def _objects_inputs(config: Any) -> dict[str, Any]:
+    from datagen.objects import set_input_hashes
+
+    return set_input_hashes(config.objects)
+
+
+STAGES = StageRegistry(
+    [
+        Stage(
+            name="objects",
+            description="build or import an object set and convex-decompose it (coacd)",
+            config_keys=("objects",),
+            code_packages=("datagen",),
+            entry="datagen.stage:run_objects",
+            inputs=_objects_inputs,
+        ),
+        Stage(
+            name="datagen",
+            description="drop heaps, render depth and masks, write a COCO depth dataset",
+            upstream=("objects",),
+            config_keys=("seed", "datagen"),
+            code_packages=("datagen",),
+            entry="datagen.stage:run_datagen",
+            upstream_config=_objects_of_datagen,
+        ),
+        Stage(
+            name="train-maskrg",
+            description="train the depth-only Mask R-CNN reward generator",
+            upstream=("datagen",),
+        ),
+        Stage(
+            name="eval-maskrg",
+            description="COCO evaluation report of a trained Mask-RG",
+            upstream=("train-maskrg", "datagen"),
+        ),
+        Stage(
+            name="train-pushdqn",
+            description="train the pushing Deep Q-Network with the Mask-RG reward",
+            upstream=("train-maskrg", "objects"),
+        ),
+        Stage(
+            name="eval-pushdqn",
+            description="the Table I benchmark: Push-DQN against the heuristic and random pushes",
+            upstream=("train-pushdqn", "train-maskrg"),
+        ),
+    ]
+)
