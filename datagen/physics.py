@@ -1,0 +1,171 @@
+"""Dropping objects one by one onto the table and letting them settle, with stability checks."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from datagen.scene import CompiledScene, activate, park_all
+
+SETTLE_CHECK_EVERY = 10  # steps between velocity checks: checking costs about as much as a step
+
+
+@dataclass(frozen=True)
+class SettleParams:
+    """Named tolerances of the drop-and-settle loop (all from DatagenConfig)."""
+
+    linear_velocity_m_s: float
+    angular_velocity_rad_s: float
+    max_steps_per_drop: int
+    final_max_steps: int
+    drop_clearance_m: float
+    drop_region_m: float
+    max_penetration_m: float
+
+    @classmethod
+    def from_config(cls, cfg) -> SettleParams:
+        return cls(
+            linear_velocity_m_s=cfg.settle_linear_velocity_m_s,
+            angular_velocity_rad_s=cfg.settle_angular_velocity_rad_s,
+            max_steps_per_drop=cfg.settle_max_steps,
+            final_max_steps=cfg.final_settle_max_steps,
+            drop_clearance_m=cfg.drop_clearance_m,
+            drop_region_m=cfg.drop_region_m,
+            max_penetration_m=cfg.max_penetration_m,
+        )
+
+
+@dataclass(frozen=True)
+class HeapResult:
+    """Outcome of one heap simulation."""
+
+    instances: tuple[int, ...]  # instance indices in drop order
+    ok: bool
+    reason: str  # "" when ok; else nan / outside_workspace / penetration / unsettled
+    steps: int
+    max_penetration_m: float
+    settled: bool
+
+
+def random_quaternion(rng: np.random.Generator) -> np.ndarray:
+    """A uniformly distributed rotation as a unit quaternion (w, x, y, z)."""
+    q = rng.normal(size=4)
+    return q / np.linalg.norm(q)
+
+
+def _speeds(scene: CompiledScene, data: mujoco.MjData, active: Sequence[int]) -> tuple[float, float]:
+    """Largest linear (m/s) and angular (rad/s) speed over the active instances."""
+    adr = np.array([scene.instances[i].qvel_adr for i in active])
+    vel = data.qvel[adr[:, None] + np.arange(6)]
+    return float(np.linalg.norm(vel[:, :3], axis=1).max()), float(np.linalg.norm(vel[:, 3:], axis=1).max())
+
+
+def settle(
+    scene: CompiledScene, data: mujoco.MjData, active: Sequence[int], params: SettleParams, max_steps: int
+) -> tuple[int, bool]:
+    """Step until every active instance is below both speed tolerances (checked every
+    SETTLE_CHECK_EVERY steps) or `max_steps` is reached. Returns (steps taken, settled)."""
+    steps = 0
+    while steps < max_steps:
+        for _ in range(SETTLE_CHECK_EVERY):
+            mujoco.mj_step(scene.model, data)
+        steps += SETTLE_CHECK_EVERY
+        if not np.all(np.isfinite(data.qvel)):
+            return steps, False
+        lin, ang = _speeds(scene, data, active)
+        if lin < params.linear_velocity_m_s and ang < params.angular_velocity_rad_s:
+            return steps, True
+    return steps, False
+
+
+def max_penetration(data: mujoco.MjData) -> float:
+    """Deepest contact penetration in metres (0 when nothing interpenetrates)."""
+    if data.ncon == 0:
+        return 0.0
+    return float(max(0.0, -data.contact.dist[: data.ncon].min()))
+
+
+def heap_top(scene: CompiledScene, data: mujoco.MjData, active: Sequence[int]) -> float:
+    """Highest point of any active object's bounding sphere (m); 0 for an empty table."""
+    if not active:
+        return 0.0
+    z = [data.xpos[scene.instances[i].body_id, 2] + scene.assets[scene.instances[i].asset_index].bounding_radius_m
+         for i in active]
+    return float(max(z))
+
+
+def drop_and_settle(
+    scene: CompiledScene,
+    data: mujoco.MjData,
+    instances: Sequence[int],
+    params: SettleParams,
+    rng: np.random.Generator,
+) -> HeapResult:
+    """Drop `instances` one by one with random orientations over the drop region, settling after
+    each, then settle the whole heap and check it (finite state, inside the workspace, penetration
+    within the limit, at rest)."""
+    park_all(scene, data)
+    mujoco.mj_forward(scene.model, data)
+    half_region = params.drop_region_m / 2.0
+    active: list[int] = []
+    total_steps = 0
+    for index in instances:
+        radius = scene.assets[scene.instances[index].asset_index].bounding_radius_m
+        xy = rng.uniform(-half_region, half_region, size=2)
+        z = heap_top(scene, data, active) + radius + params.drop_clearance_m
+        activate(scene, data, index, np.array([xy[0], xy[1], z]), random_quaternion(rng))
+        active.append(index)
+        mujoco.mj_forward(scene.model, data)
+        steps, _ = settle(scene, data, active, params, params.max_steps_per_drop)
+        total_steps += steps
+        if not np.all(np.isfinite(data.qpos)):
+            return HeapResult(tuple(active), False, "nan", total_steps, float("nan"), False)
+    steps, settled = settle(scene, data, active, params, params.final_max_steps)
+    total_steps += steps
+    mujoco.mj_forward(scene.model, data)  # contacts of the final state
+    return _check(scene, data, tuple(active), params, total_steps, settled)
+
+
+def _check(
+    scene: CompiledScene,
+    data: mujoco.MjData,
+    active: tuple[int, ...],
+    params: SettleParams,
+    steps: int,
+    settled: bool,
+) -> HeapResult:
+    if not (np.all(np.isfinite(data.qpos)) and np.all(np.isfinite(data.qvel))):
+        return HeapResult(active, False, "nan", steps, float("nan"), settled)
+    pen = max_penetration(data)
+    half = scene.workspace_size_m / 2.0
+    xy = data.xpos[[scene.instances[i].body_id for i in active], :2]
+    if np.any(np.abs(xy) > half):
+        return HeapResult(active, False, "outside_workspace", steps, pen, settled)
+    if pen > params.max_penetration_m:
+        return HeapResult(active, False, "penetration", steps, pen, settled)
+    if not settled:
+        return HeapResult(active, False, "unsettled", steps, pen, settled)
+    return HeapResult(active, True, "", steps, pen, settled)
+
+
+def choose_instances(scene: CompiledScene, n_objects: int, rng: np.random.Generator) -> list[int]:
+    """`n_objects` instances with at most each type's max_instances copies: each pick draws a
+    type uniformly among those with a copy left."""
+    free = {k: scene.instances_of(k) for k in range(len(scene.assets))}
+    capacity = sum(len(v) for v in free.values())
+    if n_objects > capacity:
+        from datagen.errors import SimulationError
+
+        raise SimulationError(
+            f"a scene of {n_objects} objects needs more instances than the set allows ({capacity}: "
+            "sum of max_instances); lower datagen.max_objects or raise max_instances in the manifest"
+        )
+    chosen = []
+    for _ in range(n_objects):
+        types = sorted(k for k, v in free.items() if v)
+        k = types[int(rng.integers(len(types)))]
+        chosen.append(free[k].pop(0))
+    return chosen
