@@ -148,8 +148,8 @@ def test_unknown_set_lists_sets() -> None:
     assert message.index("parts") < message.index("blocks")
 
 
-def test_unknown_shape_error_is_catchable_as_key_and_value_error() -> None:
-    with pytest.raises(KeyError):
-        build_shape("blocks", "sphere")
-    with pytest.raises(ValueError):
+def test_unknown_shape_error_is_a_datagen_error() -> None:
+    from datagen.errors import DatagenError
+
+    with pytest.raises(DatagenError):
         build_shape("blocks", "sphere")

@@ -1,0 +1,521 @@
+"""The stage runner: fingerprints, skipping, --force, --dry-run, failures, locks, kill -9 resume."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import counting_stage
+import pytest
+
+from pipelines import cache, runner
+from pipelines.config import Config, load_config
+from pipelines.errors import StageError
+from pipelines.runner import Stage, StageRegistry, plan_stage, replace_section, run_stage
+from pipelines.stages import STAGES
+
+COUNTING_SCRIPT = Path(__file__).with_name("counting_stage.py")
+
+
+def smoke(tmp_path: Path, *overrides: str) -> Config:
+    return load_config("smoke", overrides=[f"run_root={tmp_path / 'runs'}", *overrides])
+
+
+def fingerprints(cfg: Config, name: str = "datagen") -> dict[str, str]:
+    return {p.name: p.fingerprint for p in plan_stage(STAGES, cfg, name)}
+
+
+def read_lock(run_dir: Path) -> dict:
+    return json.loads((run_dir / "lock.json").read_text())
+
+
+class Counter:
+    """A stage entry that counts its calls and writes one output file."""
+
+    def __init__(self, fail_times: int = 0):
+        self.calls: list[runner.StageContext] = []
+        self.fail_times = fail_times
+
+    def __call__(self, ctx: runner.StageContext) -> None:
+        self.calls.append(ctx)
+        (ctx.run_dir / f"out_{len(self.calls)}.txt").write_text(f"seed {ctx.config.seed}\n")
+        if len(self.calls) <= self.fail_times:
+            raise RuntimeError(f"boom {len(self.calls)}")
+
+
+def one_stage(entry) -> StageRegistry:
+    return StageRegistry(
+        [Stage(name="count", description="test", entry=entry, config_keys=("seed",))]
+    )
+
+
+# --------------------------------------------------------------------------- fingerprints
+
+
+def test_plan_is_upstream_first_and_missing(tmp_path):
+    plan = plan_stage(STAGES, smoke(tmp_path), "datagen")
+    assert [p.name for p in plan] == ["objects", "datagen"]
+    assert [p.state for p in plan] == ["missing", "missing"]
+    assert plan[1].upstream == {"objects": plan[0].fingerprint}
+    runs = tmp_path / "runs"
+    assert plan[1].run_dir == runs / "datagen" / plan[1].fingerprint[:16]
+    assert not runs.exists()  # planning writes nothing
+
+
+def test_plan_is_stable(tmp_path):
+    assert fingerprints(smoke(tmp_path)) == fingerprints(smoke(tmp_path))
+
+
+@pytest.mark.parametrize(
+    "override", ["datagen.scenes=21", "seed=1", "datagen.image_size=128", "datagen.write_rgb=true"]
+)
+def test_datagen_config_changes_its_fingerprint_only(tmp_path, override):
+    base = fingerprints(smoke(tmp_path))
+    changed = fingerprints(smoke(tmp_path, override))
+    assert changed["datagen"] != base["datagen"]
+    assert changed["objects"] == base["objects"]  # an unrelated section
+
+
+def test_upstream_change_changes_downstream_fingerprint(tmp_path):
+    base = fingerprints(smoke(tmp_path))
+    changed = fingerprints(smoke(tmp_path, "objects.coacd_threshold=0.2"))
+    assert changed["objects"] != base["objects"]
+    assert changed["datagen"] != base["datagen"]
+
+
+def test_datagen_object_set_selects_upstream_objects_run(tmp_path):
+    base = plan_stage(STAGES, smoke(tmp_path), "datagen")
+    blocks = plan_stage(STAGES, smoke(tmp_path, "datagen.objects=blocks"), "datagen")
+    assert base[0].config.objects.set == "parts"
+    assert blocks[0].config.objects.set == "blocks"
+    assert blocks[0].fingerprint != base[0].fingerprint
+    assert blocks[1].upstream == {"objects": blocks[0].fingerprint}
+
+
+def test_run_root_is_not_fingerprinted(tmp_path):
+    a = fingerprints(smoke(tmp_path))
+    b = fingerprints(dataclasses.replace(smoke(tmp_path), run_root=str(tmp_path / "other")))
+    assert a == b
+
+
+def test_code_version_change_changes_fingerprint(tmp_path, monkeypatch):
+    base = fingerprints(smoke(tmp_path))
+    real = cache.code_version
+
+    def edited(package: str) -> dict[str, str]:
+        return {**real(package), "source_sha256": "0" * 64}
+
+    monkeypatch.setattr(cache, "code_version", edited)
+    changed = fingerprints(smoke(tmp_path))
+    assert changed["objects"] != base["objects"]
+    assert changed["datagen"] != base["datagen"]
+
+
+def test_fingerprint_covers_each_part():
+    args = dict(stage="s", config={"a": 1}, upstream={"u": "f"}, code={"p": {"v": "1"}})
+    base = cache.fingerprint(**args)
+    assert cache.fingerprint(**{**args, "stage": "t"}) != base
+    assert cache.fingerprint(**{**args, "config": {"a": 2}}) != base
+    assert cache.fingerprint(**{**args, "upstream": {"u": "g"}}) != base
+    assert cache.fingerprint(**{**args, "code": {"p": {"v": "2"}}}) != base
+    assert cache.fingerprint(**{**args, "code": {}}) != base
+    assert cache.fingerprint(**args, inputs={"mesh.obj": "abc"}) != base
+    assert cache.fingerprint(**args, inputs={}) == base
+
+
+def test_fingerprint_ignores_key_order():
+    a = {"scenes": 3, "nested": {"x": 1, "y": [1, 2]}, "seed": 0}
+    b = {"seed": 0, "nested": {"y": [1, 2], "x": 1}, "scenes": 3}
+    assert list(a) != list(b)
+    assert cache.canonical_json(a) == cache.canonical_json(b)
+    assert cache.fingerprint("s", a, {"u1": "1", "u2": "2"}, {}) == cache.fingerprint(
+        "s", b, {"u2": "2", "u1": "1"}, {}
+    )
+    # ... but list order is data.
+    assert cache.canonical_json({"y": [1, 2]}) != cache.canonical_json({"y": [2, 1]})
+
+
+def test_source_hash_follows_python_source(tmp_path):
+    pkg = tmp_path / "pkg"
+    (pkg / "sub").mkdir(parents=True)
+    (pkg / "__init__.py").write_text("")
+    (pkg / "sub" / "mod.py").write_text("X = 1\n")
+    first = cache.source_hash(pkg)
+    assert cache.source_hash(pkg) == first
+    (pkg / "notes.txt").write_text("not code")
+    (pkg / "__pycache__").mkdir()
+    (pkg / "__pycache__" / "cached.py").write_text("junk")
+    assert cache.source_hash(pkg) == first
+    (pkg / "sub" / "mod.py").write_text("X = 2\n")
+    edited = cache.source_hash(pkg)
+    assert edited != first
+    (pkg / "sub" / "mod.py").rename(pkg / "sub" / "other.py")  # same bytes, new name
+    assert cache.source_hash(pkg) not in (first, edited)
+
+
+def test_code_package_edit_changes_stage_fingerprint(tmp_path, monkeypatch):
+    name = "fingerprint_probe_pkg"
+    pkg = tmp_path / "src" / name
+    pkg.mkdir(parents=True)
+    (pkg / "__init__.py").write_text("VALUE = 1\n")
+    monkeypatch.syspath_prepend(str(tmp_path / "src"))
+    registry = StageRegistry(
+        [Stage(name="probe", description="test", entry=lambda ctx: None, code_packages=(name,))]
+    )
+    cfg = Config(run_root=str(tmp_path / "runs"))
+    cache.code_version.cache_clear()
+    try:
+        first = plan_stage(registry, cfg, "probe")[0].fingerprint
+        (pkg / "__init__.py").write_text("VALUE = 2\n")
+        cache.code_version.cache_clear()
+        second = plan_stage(registry, cfg, "probe")[0].fingerprint
+    finally:
+        cache.code_version.cache_clear()
+    assert first != second
+
+
+# --------------------------------------------------------------------------- registry errors
+
+
+def test_unknown_stage_lists_stages(tmp_path):
+    with pytest.raises(StageError) as info:
+        STAGES["datagn"]
+    msg = str(info.value)
+    assert "unknown stage 'datagn'" in msg
+    assert "Stages: datagen," in msg  # closest first
+    for stage in STAGES:
+        assert stage.name in msg
+    with pytest.raises(StageError, match="unknown stage"):
+        run_stage(STAGES, smoke(tmp_path), "nope", echo=lambda line: None)
+
+
+@pytest.mark.parametrize("name", ["train-maskrg", "eval-pushdqn"])
+def test_unbuilt_stage_runs_nothing(tmp_path, name):
+    lines: list[str] = []
+    with pytest.raises(StageError, match="not built yet"):
+        run_stage(STAGES, smoke(tmp_path), name, echo=lines.append)
+    assert lines == []
+    assert not (tmp_path / "runs").exists()
+
+
+def test_registry_rejects_duplicates_and_unknown_upstream():
+    with pytest.raises(ValueError, match="twice"):
+        StageRegistry([Stage("a", "x"), Stage("a", "y")])
+    with pytest.raises(ValueError, match="unknown or later upstream"):
+        StageRegistry([Stage("a", "x", upstream=("b",)), Stage("b", "y")])
+
+
+# --------------------------------------------------------------------------- running
+
+
+def test_second_run_is_skipped(tmp_path):
+    entry = Counter()
+    registry, cfg = one_stage(entry), counting_stage.config_for(tmp_path / "runs")
+    lines: list[str] = []
+    plan = run_stage(registry, cfg, "count", echo=lines.append)
+    assert len(entry.calls) == 1
+    assert plan[0].state == "missing"
+    assert lines == [f"run count -> {plan[0].run_dir}"]
+    lock = read_lock(plan[0].run_dir)
+    assert (lock["status"], lock["attempts"], lock["config"]) == ("complete", 1, {"seed": 0})
+    assert lock["fingerprint"] == plan[0].fingerprint
+
+    lines.clear()
+    again = run_stage(registry, cfg, "count", echo=lines.append)
+    assert len(entry.calls) == 1
+    assert again[0].state == "complete"
+    assert len(lines) == 1 and lines[0].startswith("skip count: complete")
+    # Another seed is another run, in another folder.
+    other = run_stage(registry, dataclasses.replace(cfg, seed=1), "count", echo=lines.append)
+    assert len(entry.calls) == 2
+    assert other[0].run_dir != plan[0].run_dir
+
+
+def test_skip_line_goes_to_stdout_by_default(tmp_path, capsys):
+    registry, cfg = one_stage(Counter()), counting_stage.config_for(tmp_path / "runs")
+    run_stage(registry, cfg, "count")
+    run_stage(registry, cfg, "count")
+    out = capsys.readouterr().out.splitlines()
+    assert out[0].startswith("run count")
+    assert out[1].startswith("skip count: complete")
+
+
+def test_force_reruns_and_clears_old_outputs(tmp_path):
+    entry = Counter()
+    registry, cfg = one_stage(entry), counting_stage.config_for(tmp_path / "runs")
+    run_dir = run_stage(registry, cfg, "count", echo=lambda line: None)[0].run_dir
+    (run_dir / "stale.txt").write_text("old")
+    (run_dir / "stale_dir").mkdir()
+    lines: list[str] = []
+    run_stage(registry, cfg, "count", force=True, echo=lines.append)
+    assert len(entry.calls) == 2
+    assert lines == [f"rerun (--force) count -> {run_dir}"]
+    assert entry.calls[1].run_dir == run_dir
+    assert not (run_dir / "stale.txt").exists()
+    assert not (run_dir / "stale_dir").exists()
+    assert not (run_dir / "out_1.txt").exists()
+    assert (run_dir / "out_2.txt").exists()
+    lock = read_lock(run_dir)
+    assert (lock["status"], lock["attempts"]) == ("complete", 1)
+
+
+def test_dry_run_calls_and_writes_nothing(tmp_path):
+    entry = Counter()
+    registry, cfg = one_stage(entry), counting_stage.config_for(tmp_path / "runs")
+    lines: list[str] = []
+    plan = run_stage(registry, cfg, "count", dry_run=True, echo=lines.append)
+    assert entry.calls == []
+    assert lines == [f"would run count -> {plan[0].run_dir}"]
+    assert not (tmp_path / "runs").exists()
+
+
+def test_failed_stage_resumes_in_same_folder(tmp_path, caplog):
+    caplog.set_level(logging.INFO)  # as the CLI sets it; the run's log.txt records INFO lines
+    entry = Counter(fail_times=1)
+    registry, cfg = one_stage(entry), counting_stage.config_for(tmp_path / "runs")
+    with pytest.raises(RuntimeError, match="boom 1"):
+        run_stage(registry, cfg, "count", echo=lambda line: None)
+    run_dir = entry.calls[0].run_dir
+    lock = read_lock(run_dir)
+    assert (lock["status"], lock["attempts"]) == ("failed", 1)
+    assert "RuntimeError: boom 1" in lock["error"]
+    assert plan_stage(registry, cfg, "count")[0].state == "failed"
+
+    lines: list[str] = []
+    run_stage(registry, cfg, "count", echo=lines.append)
+    assert lines == [f"resume count -> {run_dir}"]
+    assert len(entry.calls) == 2
+    assert entry.calls[1].run_dir == run_dir
+    assert (run_dir / "out_1.txt").exists()  # the first attempt's work is kept for resuming
+    lock = read_lock(run_dir)
+    assert (lock["status"], lock["attempts"]) == ("complete", 2)
+    assert "error" not in lock
+    assert "resuming count" in (run_dir / "log.txt").read_text()
+
+
+def test_interrupted_stage_is_recorded_and_resumed(tmp_path):
+    calls: list[int] = []
+
+    def entry(ctx):
+        calls.append(1)
+        if len(calls) == 1:
+            raise KeyboardInterrupt
+
+    registry, cfg = one_stage(entry), counting_stage.config_for(tmp_path / "runs")
+    with pytest.raises(KeyboardInterrupt):
+        run_stage(registry, cfg, "count", echo=lambda line: None)
+    plan = plan_stage(registry, cfg, "count")
+    assert plan[0].state == "interrupted"
+    run_stage(registry, cfg, "count", echo=lambda line: None)
+    assert read_lock(plan[0].run_dir)["attempts"] == 2
+
+
+def test_upstream_folder_is_passed_to_downstream(tmp_path):
+    seen: dict[str, dict[str, Path]] = {}
+
+    def up(ctx):
+        (ctx.run_dir / "result.txt").write_text("from up")
+
+    def down(ctx):
+        seen["upstream"] = dict(ctx.upstream)
+        seen["text"] = (ctx.upstream["up"] / "result.txt").read_text()
+
+    registry = StageRegistry(
+        [
+            Stage("up", "first", entry=up, config_keys=("seed",)),
+            Stage("down", "second", upstream=("up",), entry=down),
+        ]
+    )
+    cfg = counting_stage.config_for(tmp_path / "runs")
+    lines: list[str] = []
+    plan = run_stage(registry, cfg, "down", echo=lines.append)
+    assert [p.name for p in plan] == ["up", "down"]
+    assert seen == {"upstream": {"up": plan[0].run_dir}, "text": "from up"}
+    assert [line.split()[:2] for line in lines] == [["run", "up"], ["run", "down"]]
+    # Forcing the downstream stage reuses the complete upstream run.
+    lines.clear()
+    run_stage(registry, cfg, "down", force=True, echo=lines.append)
+    assert lines[0].startswith("skip up: complete")
+    assert lines[1].startswith("rerun (--force) down")
+    assert seen["upstream"] == {"up": plan[0].run_dir}
+
+
+def test_upstream_change_reruns_downstream(tmp_path):
+    calls: list[str] = []
+    registry = StageRegistry(
+        [
+            Stage("up", "first", entry=lambda ctx: calls.append("up"), config_keys=("seed",)),
+            Stage("down", "second", upstream=("up",), entry=lambda ctx: calls.append("down")),
+        ]
+    )
+    cfg = counting_stage.config_for(tmp_path / "runs")
+    run_stage(registry, cfg, "down", echo=lambda line: None)
+    run_stage(registry, cfg, "down", echo=lambda line: None)
+    assert calls == ["up", "down"]
+    run_stage(registry, dataclasses.replace(cfg, seed=3), "down", echo=lambda line: None)
+    assert calls == ["up", "down", "up", "down"]
+
+
+# --------------------------------------------------------------------------- locks
+
+
+def test_exclusive_run_refuses_a_second_holder(tmp_path):
+    run_dir = tmp_path / "run"
+    with cache.exclusive_run(run_dir, "count"):
+        # flock locks belong to the open file description: a second open() in the same
+        # process conflicts with the first, as another process's would.
+        with pytest.raises(StageError, match="already running"):
+            with cache.exclusive_run(run_dir, "count"):
+                pass
+    with cache.exclusive_run(run_dir, "count"):  # released on exit
+        pass
+
+
+def test_run_while_locked_raises_and_calls_nothing(tmp_path):
+    entry = Counter()
+    registry, cfg = one_stage(entry), counting_stage.config_for(tmp_path / "runs")
+    run_dir = plan_stage(registry, cfg, "count")[0].run_dir
+    with cache.exclusive_run(run_dir, "count"):
+        with pytest.raises(StageError, match="'count' is already running"):
+            run_stage(registry, cfg, "count", echo=lambda line: None)
+    assert entry.calls == []
+    assert not (run_dir / "lock.json").exists()
+
+
+def test_exclusive_run_across_processes(tmp_path):
+    run_dir = tmp_path / "run"
+    holder = (
+        "import sys, time; from pathlib import Path; from pipelines import cache\n"
+        "with cache.exclusive_run(Path(sys.argv[1]), 'count'):\n"
+        "    print('held', flush=True); time.sleep(60)\n"
+    )
+    proc = subprocess.Popen(
+        [sys.executable, "-c", holder, str(run_dir)], stdout=subprocess.PIPE, text=True
+    )
+    try:
+        assert proc.stdout.readline().strip() == "held"
+        with pytest.raises(StageError, match="already running"):
+            with cache.exclusive_run(run_dir, "count"):
+                pass
+    finally:
+        proc.kill()
+        proc.wait()
+    with cache.exclusive_run(run_dir, "count"):  # the kernel released the dead holder's lock
+        pass
+
+
+def dead_pid() -> int:
+    proc = subprocess.Popen([sys.executable, "-c", "pass"])
+    proc.wait()
+    return proc.pid
+
+
+def test_running_lock_with_dead_pid_is_partial(tmp_path):
+    cfg = smoke(tmp_path)
+    planned = plan_stage(STAGES, cfg, "datagen")[-1]
+    lock = {"fingerprint": planned.fingerprint, "status": "running", "attempts": 1}
+    lock["host"] = socket.gethostname()
+
+    lock["pid"] = os.getpid()  # alive: really running
+    cache.write_json_atomic(planned.run_dir / "lock.json", lock)
+    assert plan_stage(STAGES, cfg, "datagen")[-1].state == "running"
+
+    lock["pid"] = dead_pid()
+    cache.write_json_atomic(planned.run_dir / "lock.json", lock)
+    assert plan_stage(STAGES, cfg, "datagen")[-1].state == "partial"
+    rows = {r.name: r.state for r in runner.status(STAGES, cfg)}
+    assert rows["datagen"] == "partial"
+    assert rows["objects"] == "missing"
+
+    lock["pid"], lock["host"] = os.getpid(), "another-host"  # cannot be checked: not alive
+    cache.write_json_atomic(planned.run_dir / "lock.json", lock)
+    assert plan_stage(STAGES, cfg, "datagen")[-1].state == "partial"
+
+
+def test_folder_without_lock_is_partial_and_foreign_lock_is_refused(tmp_path):
+    cfg = smoke(tmp_path)
+    planned = plan_stage(STAGES, cfg, "objects")[0]
+    planned.run_dir.mkdir(parents=True)
+    assert plan_stage(STAGES, cfg, "objects")[0].state == "partial"
+    cache.write_json_atomic(planned.run_dir / "lock.json", {"fingerprint": "f" * 64})
+    with pytest.raises(StageError, match="holds another run"):
+        plan_stage(STAGES, cfg, "objects")
+
+
+def test_status_reports_progress(tmp_path):
+    registry = counting_stage.make_registry()
+    cfg = counting_stage.config_for(tmp_path / "runs")
+    run_stage(registry, cfg, "count", echo=lambda line: None)
+    (row,) = runner.status(registry, cfg)
+    assert row.state == "complete"
+    assert row.progress == {"done": 30, "total": 30, "unit": "items"}
+
+
+# --------------------------------------------------------------------------- kill -9 and resume
+
+
+def item_files(run_dir: Path) -> dict[str, bytes]:
+    items = run_dir / counting_stage.ITEMS_DIR
+    return {p.relative_to(items).as_posix(): p.read_bytes() for p in sorted(items.rglob("*"))}
+
+
+def test_killed_run_resumes_to_the_same_result(tmp_path):
+    n = counting_stage.N_ITEMS
+    root = tmp_path / "killed"
+    cfg = counting_stage.config_for(root)
+    registry = counting_stage.make_registry()
+    run_dir = plan_stage(registry, cfg, "count")[0].run_dir
+    items = run_dir / counting_stage.ITEMS_DIR
+
+    proc = subprocess.Popen(
+        [sys.executable, str(COUNTING_SCRIPT), str(root), "0.05"],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+        cwd=tmp_path,
+    )
+    try:
+        deadline = time.monotonic() + 30
+        while len(list(items.glob("item_*.txt"))) < 3:
+            if proc.poll() is not None:
+                pytest.fail(f"stage process ended early ({proc.returncode}): {proc.stderr.read()}")
+            if time.monotonic() > deadline:
+                pytest.fail("stage process wrote no items in 30 s")
+            time.sleep(0.01)
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        proc.stderr.close()
+    assert proc.returncode == -signal.SIGKILL
+    done = len(list(items.glob("item_*.txt")))
+    assert 3 <= done < n
+    lock = read_lock(run_dir)
+    assert (lock["status"], lock["attempts"], lock["pid"]) == ("running", 1, proc.pid)
+    assert plan_stage(registry, cfg, "count")[0].state == "partial"
+
+    lines: list[str] = []
+    run_stage(registry, cfg, "count", echo=lines.append)
+    assert lines == [f"resume count -> {run_dir}"]
+    lock = read_lock(run_dir)
+    assert (lock["status"], lock["attempts"]) == ("complete", 2)
+
+    reference = counting_stage.config_for(tmp_path / "reference")
+    ref_dir = run_stage(registry, reference, "count", echo=lambda line: None)[0].run_dir
+    assert ref_dir.name == run_dir.name  # same fingerprint, other run_root
+    assert read_lock(ref_dir)["attempts"] == 1
+    expected = {
+        f"item_{i:03d}.txt": counting_stage.item_bytes(0, i) for i in range(n)
+    }
+    assert item_files(ref_dir) == expected
+    assert item_files(run_dir) == expected
