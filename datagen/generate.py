@@ -179,3 +179,25 @@ class HeapWorker:
             stats.append(writer.scene_stats(record, anns))
             self.times.scenes += 1
         return writer.write_shard(run_dir, shard, scenes, stats)
+
+    def pose_scene(self, objects: list[dict]) -> Frame:
+        """Place the listed objects (scene-file entries: body, position_m, quaternion_wxyz) without
+        simulating and capture them, labelled by their instance_id. Re-renders a scene file."""
+        from datagen.scene import activate, park_all
+
+        park_all(self.scene, self.data)
+        by_body = {f"{self.scene.assets[inst.asset_index].name}_{inst.copy}": i
+                   for i, inst in enumerate(self.scene.instances)}
+        relabel = np.zeros(len(self.scene.instances) + 1, np.int32)
+        for obj in objects:
+            if obj["body"] not in by_body:
+                raise SimulationError(
+                    f"scene object {obj['body']} is not in this object set; re-render with the "
+                    "objects run the dataset was made from (dataset.json: object_set.objects_run)"
+                )
+            index = by_body[obj["body"]]
+            activate(self.scene, self.data, index, np.array(obj["position_m"]), np.array(obj["quaternion_wxyz"]))
+            relabel[index + 1] = obj["instance_id"]
+        mujoco.mj_forward(self.scene.model, self.data)
+        frame = self.renderer.capture(self.data, rgb=self.cfg.write_rgb)
+        return Frame(depth_m=frame.depth_m, instance_ids=relabel[frame.instance_ids], rgb=frame.rgb)

@@ -121,7 +121,8 @@ def run_datagen(ctx) -> None:
     metadata = {
         "name": f"{cfg.objects}-seed{seed}-{cfg.scenes}",
         "seed": seed,
-        "config": _plain(cfg),
+        # Without the worker count: it changes how fast, never what (timings_*.json has it).
+        "config": {k: v for k, v in _plain(cfg).items() if k != "workers"},
         "object_set": {
             "name": cfg.objects,
             "objects_run": str(objects_dir.name),

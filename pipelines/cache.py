@@ -120,6 +120,22 @@ def read_json(path: Path) -> Any | None:
 # --------------------------------------------------------------------------- run locks
 
 
+def is_locked(run_dir: Path) -> bool:
+    """Whether a live process holds the run folder's lock (the kernel frees it on death, so
+    unlike a recorded pid this cannot be fooled by pid reuse)."""
+    path = Path(run_dir) / ".runlock"
+    if not path.exists():
+        return False
+    fd = os.open(path, os.O_RDWR)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        return True
+    finally:
+        os.close(fd)  # closing drops the probe's own lock, if it got one
+    return False
+
+
 @contextmanager
 def exclusive_run(run_dir: Path, stage: str) -> Iterator[None]:
     """Hold an advisory lock on a run folder so two processes never run the same stage run.

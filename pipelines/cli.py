@@ -211,9 +211,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _setup_logging() -> None:
-    handler = logging.StreamHandler(sys.stderr)
-    handler.setFormatter(logging.Formatter("%(message)s"))
     root = logging.getLogger()
+    if any(getattr(h, "_pipelines_cli", False) for h in root.handlers):
+        return  # main() called again in the same process (tests, notebooks)
+    handler = logging.StreamHandler(sys.stderr)
+    handler._pipelines_cli = True
+    handler.setFormatter(logging.Formatter("%(message)s"))
     root.addHandler(handler)
     root.setLevel(logging.INFO)
     logging.getLogger("OpenGL").setLevel(logging.WARNING)  # PyOpenGL's import chatter

@@ -62,6 +62,9 @@ class Stage:
     description: str
     upstream: tuple[str, ...] = ()
     config_keys: tuple[str, ...] = ()  # top-level config fields the stage reads (fingerprinted)
+    # "section.key"s that change how a stage runs but not what it outputs (e.g. worker counts):
+    # left out of the fingerprint, so a run resumes whatever their value.
+    unfingerprinted: tuple[str, ...] = ()
     code_packages: tuple[str, ...] = ()  # packages whose source is part of the fingerprint
     # "module:function" (imported only when the stage runs) or a callable; None: not built yet.
     entry: str | Callable[[StageContext], None] | None = None
@@ -128,8 +131,13 @@ class PlannedStage:
         return self.stage.name
 
 
-def _config_section(config: Any, keys: Iterable[str]) -> dict[str, Any]:
-    return {key: to_plain(getattr(config, key)) for key in keys}
+def _config_section(config: Any, keys: Iterable[str], skip: Iterable[str] = ()) -> dict[str, Any]:
+    section = {key: to_plain(getattr(config, key)) for key in keys}
+    for dotted in skip:
+        top, _, name = dotted.partition(".")
+        if isinstance(section.get(top), dict):
+            section[top].pop(name, None)
+    return section
 
 
 def _state_of(run_dir: Path, fingerprint: str) -> tuple[str, dict | None, dict | None]:
@@ -142,21 +150,9 @@ def _state_of(run_dir: Path, fingerprint: str) -> tuple[str, dict | None, dict |
     status = lock.get("status")
     if status == "complete":
         return "complete", lock, progress
-    if status == "running" and not _pid_alive(lock.get("pid"), lock.get("host")):
+    if status == "running" and not cache.is_locked(run_dir):
         status = "partial"  # its process died (kill -9, power loss) without saying so
     return status, lock, progress
-
-
-def _pid_alive(pid: int | None, host: str | None) -> bool:
-    if not pid or host != socket.gethostname():
-        return False
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
 
 
 def upstream_closure(registry: StageRegistry, name: str) -> list[str]:
@@ -184,7 +180,8 @@ def plan_stage(registry: StageRegistry, config: Any, name: str) -> list[PlannedS
         upstream = {up: visit(up, up_cfg).fingerprint for up in stage.upstream}
         code = {pkg: cache.code_version(pkg) for pkg in stage.code_packages}
         inputs = dict(stage.inputs(cfg)) if stage.inputs else {}
-        fp = cache.fingerprint(stage.name, _config_section(cfg, stage.config_keys), upstream, code, inputs)
+        section = _config_section(cfg, stage.config_keys, stage.unfingerprinted)
+        fp = cache.fingerprint(stage.name, section, upstream, code, inputs)
         key = (stage.name, fp)
         if key in seen:
             return seen[key]

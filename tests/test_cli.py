@@ -6,10 +6,10 @@ import json
 import logging
 import subprocess
 import sys
-import tomllib
 from pathlib import Path
 
 import pytest
+import tomllib
 
 from pipelines import cache, cli, runner
 from pipelines.config import load_config
@@ -37,6 +37,11 @@ def isolated(tmp_path, monkeypatch):
 
 def runs(tmp_path: Path) -> Path:
     return tmp_path / "runs"
+
+
+def at(tmp_path: Path) -> list[str]:
+    """The CLI arguments that put the run root under tmp_path."""
+    return ["--set", f"run_root={runs(tmp_path)}"]
 
 
 def test_list_prints_every_stage(capsys):
@@ -132,8 +137,7 @@ def test_expected_errors_exit_2_without_traceback(tmp_path, capsys, args, needle
 
 
 def test_dry_run_prints_plan_and_creates_nothing(tmp_path, capsys):
-    argv = ["run", "datagen", "--dry-run", "--preset", "smoke", "--set", f"run_root={runs(tmp_path)}"]
-    assert cli.main(argv) == 0
+    assert cli.main(["run", "datagen", "--dry-run", "--preset", "smoke", *at(tmp_path)]) == 0
     out = capsys.readouterr().out.splitlines()
     assert len(out) == 2
     assert out[0].startswith("would run objects -> ")
@@ -146,7 +150,7 @@ def test_complete_stages_are_skipped(tmp_path, capsys):
     for planned in runner.plan_stage(STAGES, cfg, "datagen"):
         lock = {"fingerprint": planned.fingerprint, "status": "complete"}
         cache.write_json_atomic(planned.run_dir / "lock.json", lock)
-    assert cli.main(["run", "datagen", "--preset", "smoke", "--set", f"run_root={runs(tmp_path)}"]) == 0
+    assert cli.main(["run", "datagen", "--preset", "smoke", *at(tmp_path)]) == 0
     out = capsys.readouterr().out.splitlines()
     assert [line.split(":")[0] for line in out] == ["skip objects", "skip datagen"]
     assert all("complete with the same fingerprint" in line for line in out)
@@ -161,5 +165,7 @@ def test_console_script_module_runs(tmp_path):
         timeout=60,
     )
     assert result.returncode == 2
-    assert result.stderr.startswith("error: stage 'train-pushdqn' is not built yet")
+    # Its upstream train-maskrg is checked first: the earliest unbuilt stage is named.
+    assert result.stderr.startswith("error: stage 'train-maskrg' is not built yet")
     assert "Traceback" not in result.stderr
+    assert list(tmp_path.iterdir()) == []

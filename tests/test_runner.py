@@ -19,7 +19,7 @@ import pytest
 from pipelines import cache, runner
 from pipelines.config import Config, load_config
 from pipelines.errors import StageError
-from pipelines.runner import Stage, StageRegistry, plan_stage, replace_section, run_stage
+from pipelines.runner import Stage, StageRegistry, plan_stage, run_stage
 from pipelines.stages import STAGES
 
 COUNTING_SCRIPT = Path(__file__).with_name("counting_stage.py")
@@ -412,32 +412,22 @@ def test_exclusive_run_across_processes(tmp_path):
         pass
 
 
-def dead_pid() -> int:
-    proc = subprocess.Popen([sys.executable, "-c", "pass"])
-    proc.wait()
-    return proc.pid
-
-
-def test_running_lock_with_dead_pid_is_partial(tmp_path):
+def test_running_lock_without_a_live_holder_is_partial(tmp_path):
+    """'running' is trusted only while a process holds the run folder's flock; a lock left
+    by a killed process (whatever pid it names, even a live or reused one) reads as partial."""
     cfg = smoke(tmp_path)
     planned = plan_stage(STAGES, cfg, "datagen")[-1]
     lock = {"fingerprint": planned.fingerprint, "status": "running", "attempts": 1}
-    lock["host"] = socket.gethostname()
-
-    lock["pid"] = os.getpid()  # alive: really running
+    lock["host"], lock["pid"] = socket.gethostname(), os.getpid()
     cache.write_json_atomic(planned.run_dir / "lock.json", lock)
-    assert plan_stage(STAGES, cfg, "datagen")[-1].state == "running"
 
-    lock["pid"] = dead_pid()
-    cache.write_json_atomic(planned.run_dir / "lock.json", lock)
+    with cache.exclusive_run(planned.run_dir, "datagen"):  # a live run holds the lock
+        assert plan_stage(STAGES, cfg, "datagen")[-1].state == "running"
+
     assert plan_stage(STAGES, cfg, "datagen")[-1].state == "partial"
     rows = {r.name: r.state for r in runner.status(STAGES, cfg)}
     assert rows["datagen"] == "partial"
     assert rows["objects"] == "missing"
-
-    lock["pid"], lock["host"] = os.getpid(), "another-host"  # cannot be checked: not alive
-    cache.write_json_atomic(planned.run_dir / "lock.json", lock)
-    assert plan_stage(STAGES, cfg, "datagen")[-1].state == "partial"
 
 
 def test_folder_without_lock_is_partial_and_foreign_lock_is_refused(tmp_path):
@@ -514,8 +504,6 @@ def test_killed_run_resumes_to_the_same_result(tmp_path):
     ref_dir = run_stage(registry, reference, "count", echo=lambda line: None)[0].run_dir
     assert ref_dir.name == run_dir.name  # same fingerprint, other run_root
     assert read_lock(ref_dir)["attempts"] == 1
-    expected = {
-        f"item_{i:03d}.txt": counting_stage.item_bytes(0, i) for i in range(n)
-    }
+    expected = {f"item_{i:03d}.txt": counting_stage.item_bytes(0, i) for i in range(n)}
     assert item_files(ref_dir) == expected
     assert item_files(run_dir) == expected

@@ -1,0 +1,35 @@
+"""Shared fixtures: a decomposed `blocks` set (cheap: ~1 s of coacd) and tiny datagen configs."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+import datagen  # noqa: F401  (chooses the GL backend before anything imports mujoco)
+from datagen import objects
+from datagen.config import DatagenConfig, ObjectsConfig
+
+
+@pytest.fixture(scope="session")
+def blocks_run(tmp_path_factory) -> Path:
+    """An objects-stage output folder for the built-in `blocks` set."""
+    root = tmp_path_factory.mktemp("blocks")
+    cfg = ObjectsConfig(set="blocks")
+    obj_set = objects.load_set("blocks", root / "objects")
+    objects.decompose_set(
+        obj_set, objects.DecompositionParams.from_config(cfg), root / "cache", root / "run", workers=1
+    )
+    return root / "run"
+
+
+@pytest.fixture(scope="session")
+def blocks_assets(blocks_run):
+    return objects.load_assets(blocks_run)
+
+
+def tiny_datagen_config(**changes) -> DatagenConfig:
+    """A datagen config small enough for tests: 96x96 images, 5-7 blocks per scene."""
+    base = dict(scenes=6, objects="blocks", image_size=96, min_objects=5, max_objects=7, shard_size=2, workers=1)
+    base.update(changes)
+    return DatagenConfig(**base)

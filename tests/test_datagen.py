@@ -1,0 +1,249 @@
+"""Heap generation and datasets: closed-form physics and camera geometry, masks, COCO round
+trips, re-rendering from scene files, determinism across worker counts, resume after SIGKILL."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+from pycocotools import mask as mask_utils
+from pycocotools.coco import COCO
+from pycocotools.cocoeval import COCOeval
+
+from datagen import coco, physics, writer
+from datagen.generate import HeapWorker, scene_rng
+from datagen.scene import pose_of
+from pipelines import config as config_mod
+from pipelines import runner
+from pipelines.stages import STAGES
+from tests.conftest import tiny_datagen_config
+
+CUBE_HALF_M = 0.025
+DEPTH_TOLERANCE_M = 1e-3  # the issue's bound for depth against geometry
+
+
+@pytest.fixture(scope="module")
+def worker(blocks_assets):
+    w = HeapWorker(blocks_assets, tiny_datagen_config(image_size=256), seed=0)
+    yield w
+    w.close()
+
+
+def _instance_of(worker: HeapWorker, name: str, copy: int = 0) -> int:
+    return next(
+        i
+        for i, inst in enumerate(worker.scene.instances)
+        if worker.scene.assets[inst.asset_index].name == name and inst.copy == copy
+    )
+
+
+def test_cube_dropped_on_table_rests_at_half_height(worker):
+    cube = _instance_of(worker, "cube")
+    result = physics.drop_and_settle(worker.scene, worker.data, [cube], worker.params, scene_rng(0, 0, 0))
+    assert result.ok, result.reason
+    pos, quat = pose_of(worker.scene, worker.data, cube)
+    assert pos[2] == pytest.approx(CUBE_HALF_M, abs=1e-3)
+    # It lies on a face: one body axis is vertical.
+    rot = worker.data.xmat[worker.scene.instances[cube].body_id].reshape(3, 3)
+    assert np.max(np.abs(rot[2, :])) == pytest.approx(1.0, abs=1e-3)
+    assert result.max_penetration_m < 1e-3
+
+
+def _pixel_of(worker: HeapWorker, xyz) -> tuple[int, int]:
+    cam = worker.scene.camera
+    depth = cam.height_m - xyz[2]
+    u = cam.focal_px * xyz[0] / depth + cam.width / 2.0
+    v = -cam.focal_px * xyz[1] / depth + cam.height / 2.0
+    return int(np.floor(v)), int(np.floor(u))
+
+
+def test_depth_of_box_top_matches_geometry(worker):
+    centre = np.array([0.04, -0.03, CUBE_HALF_M])
+    frame = worker.pose_scene(
+        [{"body": "cube_0", "instance_id": 1, "position_m": centre.tolist(), "quaternion_wxyz": [1, 0, 0, 0]}]
+    )
+    row, col = _pixel_of(worker, centre + [0, 0, CUBE_HALF_M])
+    cam = worker.scene.camera
+    assert frame.depth_m[row, col] == pytest.approx(cam.height_m - 2 * CUBE_HALF_M, abs=DEPTH_TOLERANCE_M)
+    assert frame.instance_ids[row, col] == 1
+    # The table far from the cube is at the camera height, and unlabelled.
+    assert frame.depth_m[5, 5] == pytest.approx(cam.height_m, abs=DEPTH_TOLERANCE_M)
+    assert frame.instance_ids[5, 5] == 0
+    # The cube's top face projects to a square of side f * 0.05 / (h - 0.05) pixels.
+    side_px = cam.focal_px * 2 * CUBE_HALF_M / (cam.height_m - 2 * CUBE_HALF_M)
+    assert np.sum(frame.instance_ids == 1) == pytest.approx(side_px**2, rel=0.08)
+
+
+def test_masks_are_where_each_object_is_the_nearest_surface(worker):
+    record, frame = worker.make_scene(3)
+    names = {o["instance_id"]: o["name"] for o in record.objects}
+    anns = coco.annotate_instances(frame.instance_ids, names)
+    table = worker.scene.camera.height_m
+    for ann in anns:
+        mask = mask_utils.decode(ann.rle).astype(bool)
+        np.testing.assert_array_equal(mask, frame.instance_ids == ann.instance_id)
+        # An object is never behind the table; its side faces may reach down to it, its
+        # bulk is above it.
+        assert np.all(frame.depth_m[mask] <= table + DEPTH_TOLERANCE_M)
+        assert np.median(frame.depth_m[mask]) < table - 5e-3
+    # Unlabelled pixels are the table itself.
+    background = frame.instance_ids == 0
+    np.testing.assert_allclose(frame.depth_m[background], table, atol=DEPTH_TOLERANCE_M)
+
+
+def test_hidden_object_gets_no_annotation_but_stays_in_scene_file(worker, tmp_path):
+    objects = [
+        {"body": "cube_0", "instance_id": 1, "position_m": [0.0, 0.0, CUBE_HALF_M], "quaternion_wxyz": [1, 0, 0, 0]},
+        # Below the table plane: in the scene, invisible from above.
+        {"body": "cube_1", "instance_id": 2, "position_m": [0.1, 0.1, -0.2], "quaternion_wxyz": [1, 0, 0, 0]},
+    ]
+    frame = worker.pose_scene(objects)
+    record = writer.SceneRecord(index=0, seed=[0, 0, 0], objects=[{**o, "name": "cube"} for o in objects])
+    anns = coco.annotate_instances(frame.instance_ids, {1: "cube", 2: "cube"})
+    dataset = tmp_path / "dataset"
+    for sub in ("depth", "scenes"):
+        (dataset / sub).mkdir(parents=True)
+    image, entries = writer.write_scene(dataset, record, frame, anns, worker.cfg)
+    assert [e["instance_id"] for e in entries] == [1]
+    scene = json.loads((dataset / "scenes" / "000000.json").read_text())
+    assert [o["instance_id"] for o in scene["objects"]] == [1, 2]
+    assert scene["objects"][1]["visible_pixels"] == 0
+
+
+def test_depth_png_round_trip_within_half_a_unit():
+    depth = np.array([[0.7, 0.69995], [np.nan, 7.0]], np.float32)  # 7 m exceeds uint16 at 0.1 mm
+    png = writer.encode_depth(depth, 1e-4)
+    assert png.dtype == np.uint16 and png[1, 0] == 0 and png[1, 1] == 0
+    back = writer.decode_depth(png, 1e-4)
+    np.testing.assert_allclose(back[0], depth[0], atol=0.5e-4 + 1e-7)
+    assert np.isnan(back[1]).all()
+
+
+# --------------------------------------------------------------------------- the stage
+
+
+def _config(tmp_path: Path, **datagen):
+    overrides = [
+        f"run_root={tmp_path / 'runs'}",
+        f"cache_root={tmp_path / 'cache'}",
+        "objects.set=blocks",
+        "datagen.objects=blocks",
+        "datagen.scenes=6",
+        "datagen.image_size=96",
+        "datagen.min_objects=5",
+        "datagen.max_objects=7",
+        "datagen.shard_size=2",
+        "datagen.workers=1",
+    ] + [f"datagen.{k}={v}" for k, v in datagen.items()]
+    return config_mod.load_config("smoke", overrides=overrides), overrides
+
+
+def _run_dir(cfg) -> Path:
+    plan = runner.run_stage(STAGES, cfg, "datagen", echo=lambda _: None)
+    return plan[-1].run_dir
+
+
+def _dataset_files(run_dir: Path) -> dict[str, bytes]:
+    root = run_dir / writer.DATASET_DIR
+    return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+@pytest.fixture(scope="module")
+def small_dataset(tmp_path_factory) -> Path:
+    cfg, _ = _config(tmp_path_factory.mktemp("ds"))
+    return _run_dir(cfg)
+
+
+def test_stage_writes_a_valid_dataset(small_dataset):
+    dataset = small_dataset / writer.DATASET_DIR
+    report = writer.validate_dataset(dataset)
+    assert report.ok, report.summary()
+    meta = json.loads((dataset / "dataset.json").read_text())
+    assert meta["counts"]["scenes"] == 6
+    assert sum(meta["counts"][s]["images"] for s in writer.SPLITS) == 6
+    stats = json.loads((dataset / "stats.json").read_text())
+    assert 5 <= stats["objects_per_scene"]["min"] <= stats["objects_per_scene"]["max"] <= 7
+    assert len(list((dataset / "depth").glob("*.png"))) == 6
+
+
+def test_coco_splits_load_and_ground_truth_scores_ap_one(small_dataset):
+    from faster_coco_eval import COCO as FastCOCO
+    from faster_coco_eval import COCOeval_faster
+
+    path = small_dataset / writer.DATASET_DIR / "annotations" / "train.json"
+    gt = COCO(str(path))
+    assert min(gt.getImgIds()) == 1 and min(gt.getAnnIds()) == 1
+
+    def results() -> list[dict]:  # fresh each time: loadRes adds keys to what it is given
+        return [
+            {"image_id": a["image_id"], "category_id": 1, "segmentation": dict(a["segmentation"]), "score": 1.0}
+            for a in gt.dataset["annotations"]
+        ]
+
+    ev = COCOeval(gt, gt.loadRes(results()), "segm")
+    ev.evaluate()
+    ev.accumulate()
+    ev.summarize()
+    assert ev.stats[0] == pytest.approx(1.0)
+    fast_gt = FastCOCO(str(path))
+    fast = COCOeval_faster(fast_gt, fast_gt.loadRes(results()), "segm")
+    fast.evaluate()
+    fast.accumulate()
+    fast.summarize()
+    assert fast.stats[0] == pytest.approx(1.0)
+
+
+def test_rerendering_a_scene_file_gives_the_same_depth(small_dataset):
+    dataset = small_dataset / writer.DATASET_DIR
+    meta = json.loads((dataset / "dataset.json").read_text())
+    cfg = tiny_datagen_config(image_size=96)
+    objects_dir = small_dataset.parents[1] / "objects" / meta["object_set"]["objects_run"]
+    w = HeapWorker.from_objects_run(objects_dir, cfg, seed=0)
+    try:
+        scene = json.loads((dataset / "scenes" / "000004.json").read_text())
+        frame = w.pose_scene(scene["objects"])
+    finally:
+        w.close()
+    stored = cv2.imread(str(dataset / scene["depth_file"]), cv2.IMREAD_UNCHANGED)
+    np.testing.assert_array_equal(writer.encode_depth(frame.depth_m, meta["depth_scale_m"]), stored)
+
+
+def test_dataset_is_identical_with_one_and_two_workers(small_dataset, tmp_path):
+    cfg, _ = _config(tmp_path, workers=2)
+    two = _run_dir(cfg)
+    assert _dataset_files(two) == _dataset_files(small_dataset)
+
+
+def test_killed_run_resumes_byte_identical(small_dataset, tmp_path):
+    _, overrides = _config(tmp_path, scenes=6)
+    # Warm the objects stage so the killed process spends its time in datagen.
+    cfg = config_mod.load_config("smoke", overrides=overrides)
+    runner.run_stage(STAGES, cfg, "objects", echo=lambda _: None)
+    cmd = [sys.executable, "-m", "pipelines.cli", "run", "datagen", "--preset", "smoke"]
+    cmd += [a for o in overrides for a in ("--set", o)]
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
+    plan = runner.plan_stage(STAGES, cfg, "datagen")
+    shards = plan[-1].run_dir / "shards"
+    deadline = time.monotonic() + 120
+    while not (shards / "shard_00000.json").exists():
+        assert proc.poll() is None, "the run ended before it could be killed"
+        assert time.monotonic() < deadline, "no shard finished in time"
+        time.sleep(0.05)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert not (plan[-1].run_dir / writer.DATASET_DIR / "dataset.json").exists()
+    assert runner.plan_stage(STAGES, cfg, "datagen")[-1].state == "partial"
+
+    resumed = _run_dir(cfg)
+    lock = json.loads((resumed / "lock.json").read_text())
+    assert lock["status"] == "complete" and lock["attempts"] == 2
+    assert _dataset_files(resumed) == _dataset_files(small_dataset)
