@@ -17,11 +17,17 @@ def _help(default, text: str):
 class ObjectsConfig:
     """Which object set to decompose, and how (coacd)."""
 
-    set: str = _help("parts", "object set: a built-in one (parts, blocks) or one imported into objects_root")
-    objects_root: str = _help("data/objects", "folder holding imported object sets (one sub-folder each)")
+    set: str = _help(
+        "parts", "object set: a built-in one (parts, blocks) or one imported into objects_root"
+    )
+    objects_root: str = _help(
+        "data/objects", "folder holding imported object sets (one sub-folder each)"
+    )
     coacd_threshold: float = _help(0.05, "coacd concavity threshold (lower: more, tighter hulls)")
     max_convex_hulls: int = _help(16, "most convex hulls per object (-1: no limit)")
-    max_hull_vertices: int = _help(32, "most vertices per hull (MuJoCo's maxhullvert; collision cost grows with it)")
+    max_hull_vertices: int = _help(
+        32, "most vertices per hull (MuJoCo's maxhullvert; collision cost grows with it)"
+    )
     preprocess_resolution: int = _help(50, "coacd manifold pre-processing voxel resolution")
     sample_resolution: int = _help(2000, "coacd surface sampling resolution")
     coacd_seed: int = _help(0, "coacd's random seed (decomposition is deterministic given it)")
@@ -43,7 +49,9 @@ class DatagenConfig:
     """Heap generation, rendering and dataset writing."""
 
     scenes: int = _help(12_500, "number of scenes in the dataset (the paper: 12,500)")
-    objects: str = _help("parts", "object set the heaps are made of (the objects stage decomposes it)")
+    objects: str = _help(
+        "parts", "object set the heaps are made of (the objects stage decomposes it)"
+    )
     image_size: int = _help(1024, "depth image width and height in pixels")
     min_objects: int = _help(24, "fewest objects dropped into a scene")
     max_objects: int = _help(32, "most objects dropped into a scene")
@@ -61,13 +69,19 @@ class DatagenConfig:
     camera_fov_deg: float = _help(35.0, "vertical (= horizontal) field of view of the camera")
     # Physics (measured settings, design section 6).
     timestep_s: float = _help(0.005, "physics timestep")
-    drop_clearance_m: float = _help(0.02, "gap between a dropped object's bounding sphere and the heap top")
+    drop_clearance_m: float = _help(
+        0.02, "gap between a dropped object's bounding sphere and the heap top"
+    )
     settle_linear_velocity_m_s: float = _help(0.02, "an object is settled below this speed")
     settle_angular_velocity_rad_s: float = _help(0.5, "... and below this angular speed")
     settle_max_steps: int = _help(600, "most physics steps spent settling after each drop")
     final_settle_max_steps: int = _help(1500, "most physics steps of the final settle")
-    max_penetration_m: float = _help(0.005, "a scene whose deepest contact penetration exceeds this is rejected")
-    max_scene_attempts: int = _help(8, "attempts (fresh derived seeds) before a scene is a hard error")
+    max_penetration_m: float = _help(
+        0.005, "a scene whose deepest contact penetration exceeds this is rejected"
+    )
+    max_scene_attempts: int = _help(
+        8, "attempts (fresh derived seeds) before a scene is a hard error"
+    )
 
     def __post_init__(self) -> None:
         if self.scenes < 1:
@@ -80,8 +94,10 @@ class DatagenConfig:
             )
         if self.workers < 0 or self.shard_size < 1:
             raise ValueError("workers must be >= 0 (0: all cores) and shard_size >= 1")
-        if len(self.split_fractions) != 3 or min(self.split_fractions) < 0 or (
-            abs(sum(self.split_fractions) - 1.0) > 1e-6
+        if (
+            len(self.split_fractions) != 3
+            or min(self.split_fractions) < 0
+            or (abs(sum(self.split_fractions) - 1.0) > 1e-6)
         ):
             raise ValueError(
                 f"split_fractions must be 3 non-negative numbers summing to 1, got {self.split_fractions}"

@@ -55,7 +55,9 @@ class PhaseTimes:
             "rejected": self.rejected,
             "steps": self.steps,
             "max_penetration_m": max(self.penetrations_m, default=0.0),
-            "mean_penetration_m": float(np.mean(self.penetrations_m)) if self.penetrations_m else 0.0,
+            "mean_penetration_m": float(np.mean(self.penetrations_m))
+            if self.penetrations_m
+            else 0.0,
         }
 
 
@@ -64,7 +66,9 @@ def silhouette_area(scene: CompiledScene, data: mujoco.MjData, index: int) -> in
     through the camera and rasterised (cheaper than one extra render per object)."""
     inst = scene.instances[index]
     asset = scene.assets[inst.asset_index]
-    world = asset.visual_vertices @ data.xmat[inst.body_id].reshape(3, 3).T + data.xpos[inst.body_id]
+    world = (
+        asset.visual_vertices @ data.xmat[inst.body_id].reshape(3, 3).T + data.xpos[inst.body_id]
+    )
     cam = scene.camera
     depth = cam.height_m - world[:, 2]
     f = cam.focal_px
@@ -81,7 +85,9 @@ def silhouette_area(scene: CompiledScene, data: mujoco.MjData, index: int) -> in
 class HeapWorker:
     """Everything one process needs to make scenes: the compiled model, its data, a renderer."""
 
-    def __init__(self, assets: list[ObjectAsset], cfg: DatagenConfig, seed: int, max_hull_vertices: int = 32):
+    def __init__(
+        self, assets: list[ObjectAsset], cfg: DatagenConfig, seed: int, max_hull_vertices: int = 32
+    ):
         self.cfg = cfg
         self.seed = seed
         self.scene = compile_scene(
@@ -150,7 +156,9 @@ class HeapWorker:
         relabel = np.zeros(len(self.scene.instances) + 1, np.int32)
         for k, inst_index in enumerate(result.instances):
             relabel[inst_index + 1] = k + 1
-        frame = Frame(depth_m=frame.depth_m, instance_ids=relabel[frame.instance_ids], rgb=frame.rgb)
+        frame = Frame(
+            depth_m=frame.depth_m, instance_ids=relabel[frame.instance_ids], rgb=frame.rgb
+        )
         record = writer.SceneRecord(
             index=index,
             seed=[self.seed, index, attempt],
@@ -186,8 +194,10 @@ class HeapWorker:
         from datagen.scene import activate, park_all
 
         park_all(self.scene, self.data)
-        by_body = {f"{self.scene.assets[inst.asset_index].name}_{inst.copy}": i
-                   for i, inst in enumerate(self.scene.instances)}
+        by_body = {
+            f"{self.scene.assets[inst.asset_index].name}_{inst.copy}": i
+            for i, inst in enumerate(self.scene.instances)
+        }
         relabel = np.zeros(len(self.scene.instances) + 1, np.int32)
         for obj in objects:
             if obj["body"] not in by_body:
@@ -196,7 +206,13 @@ class HeapWorker:
                     "objects run the dataset was made from (dataset.json: object_set.objects_run)"
                 )
             index = by_body[obj["body"]]
-            activate(self.scene, self.data, index, np.array(obj["position_m"]), np.array(obj["quaternion_wxyz"]))
+            activate(
+                self.scene,
+                self.data,
+                index,
+                np.array(obj["position_m"]),
+                np.array(obj["quaternion_wxyz"]),
+            )
             relabel[index + 1] = obj["instance_id"]
         mujoco.mj_forward(self.scene.model, self.data)
         frame = self.renderer.capture(self.data, rgb=self.cfg.write_rgb)

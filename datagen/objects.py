@@ -29,7 +29,9 @@ log = logging.getLogger("datagen.objects")
 
 MANIFEST = "manifest.json"
 MESH_SUFFIXES = (".obj", ".stl", ".ply", ".glb", ".gltf", ".off")
-DEFAULT_FRICTION = 0.6  # sliding friction of dry plastic/metal on a table: VPG-like clutter behaviour
+DEFAULT_FRICTION = (
+    0.6  # sliding friction of dry plastic/metal on a table: VPG-like clutter behaviour
+)
 DEFAULT_MAX_INSTANCES = 4  # the paper's rule: at most 4 instances of a type per heap
 # Sizes outside this range are almost surely a unit mistake (mm read as m, or the reverse).
 MIN_EXTENT_M = 0.005
@@ -90,6 +92,8 @@ def load_set(name: str, objects_root: Path) -> ObjectSet:
     """The object set called `name`: built-in, or imported under `objects_root`."""
     if name in shapes.BUILTIN_SETS:
         return _builtin_set(name)
+    if not re.fullmatch(r"[A-Za-z0-9_\-]+", name):
+        raise ObjectSetError(f"bad object set name '{name}': use letters, digits, '_' or '-'")
     set_dir = Path(objects_root) / name
     if (set_dir / MANIFEST).is_file():
         return _read_manifest(set_dir)
@@ -152,14 +156,20 @@ def _load_any(path: Path) -> trimesh.Trimesh:
     try:
         loaded = trimesh.load(path, process=False)
     except Exception as exc:  # trimesh raises many types for malformed files
-        raise MeshError(f"{path.name}: cannot be read as a mesh ({type(exc).__name__}: {exc})") from exc
+        raise MeshError(
+            f"{path.name}: cannot be read as a mesh ({type(exc).__name__}: {exc})"
+        ) from exc
     if isinstance(loaded, trimesh.Scene):
-        geoms = [g for g in loaded.dump() if isinstance(g, trimesh.Trimesh)] if loaded.geometry else []
+        geoms = (
+            [g for g in loaded.dump() if isinstance(g, trimesh.Trimesh)] if loaded.geometry else []
+        )
         if not geoms:
             raise MeshError(f"{path.name}: the file holds no triangle mesh")
         loaded = trimesh.util.concatenate(geoms)
     if not isinstance(loaded, trimesh.Trimesh):
-        raise MeshError(f"{path.name}: the file holds no triangle mesh (got {type(loaded).__name__})")
+        raise MeshError(
+            f"{path.name}: the file holds no triangle mesh (got {type(loaded).__name__})"
+        )
     return loaded
 
 
@@ -170,7 +180,9 @@ def repair_mesh(mesh: trimesh.Trimesh, label: str) -> trimesh.Trimesh:
         raise MeshError(f"{label}: the mesh is empty (no vertices or faces)")
     if not np.all(np.isfinite(mesh.vertices)):
         bad = int((~np.isfinite(mesh.vertices)).any(axis=1).sum())
-        raise MeshError(f"{label}: {bad} vertices are NaN or infinite; fix the file in a mesh editor")
+        raise MeshError(
+            f"{label}: {bad} vertices are NaN or infinite; fix the file in a mesh editor"
+        )
     mesh = mesh.copy()
     mesh.merge_vertices()
     mesh.update_faces(mesh.nondegenerate_faces())
@@ -184,7 +196,10 @@ def repair_mesh(mesh: trimesh.Trimesh, label: str) -> trimesh.Trimesh:
             "close it in a mesh editor (e.g. Blender's 'Fill Holes') and import again"
         )
     trimesh.repair.fix_winding(mesh)
-    trimesh.repair.fix_normals(mesh)
+    # multibody: orient every closed piece outward on its own; a file of several pieces with one
+    # inside-out would otherwise subtract that piece's volume (and mass) instead of adding it.
+    # (A closed inner cavity surface thus counts as solid, as it does in the collision hulls.)
+    trimesh.repair.fix_normals(mesh, multibody=True)
     if not mesh.is_volume or mesh.volume <= 0:
         raise MeshError(f"{label}: the closed mesh encloses no volume (volume {mesh.volume:.3g})")
     return mesh
@@ -229,6 +244,12 @@ def import_folder(
         )
     if scale is not None and target_size_m is not None:
         raise ObjectSetError("give --scale or --target-size, not both")
+    if (scale is not None and not scale > 0) or (
+        target_size_m is not None and not target_size_m > 0
+    ):
+        raise ObjectSetError(
+            f"--scale and --target-size must be positive, got {scale} and {target_size_m}"
+        )
     files = sorted(p for p in source_dir.iterdir() if p.suffix.lower() in MESH_SUFFIXES)
     if not files:
         raise ObjectSetError(f"{source_dir} holds no mesh files ({', '.join(MESH_SUFFIXES)})")
@@ -242,7 +263,11 @@ def import_folder(
         try:
             mesh = repair_mesh(_load_any(path), path.name)
             extent = float(mesh.extents.max())
-            factor = target_size_m / extent if target_size_m else (scale or 1.0)
+            factor = (
+                target_size_m / extent
+                if target_size_m is not None
+                else (scale if scale is not None else 1.0)
+            )
             if not MIN_EXTENT_M <= extent * factor <= MAX_EXTENT_M:
                 raise MeshError(
                     f"{path.name}: largest extent {extent * factor:.4g} m after scaling is outside "
@@ -316,7 +341,9 @@ def mesh_hash(mesh: trimesh.Trimesh) -> str:
 
 
 def _cache_key(mesh: trimesh.Trimesh, params: DecompositionParams) -> str:
-    text = json.dumps({"mesh": mesh_hash(mesh), "params": asdict(params), "v": CACHE_VERSION}, sort_keys=True)
+    text = json.dumps(
+        {"mesh": mesh_hash(mesh), "params": asdict(params), "v": CACHE_VERSION}, sort_keys=True
+    )
     return hashlib.sha256(text.encode()).hexdigest()
 
 
@@ -343,7 +370,9 @@ def _run_coacd(vertices: np.ndarray, faces: np.ndarray, params: DecompositionPar
     return hulls
 
 
-def decompose(mesh: trimesh.Trimesh, params: DecompositionParams, cache_dir: Path) -> tuple[list[Hull], bool]:
+def decompose(
+    mesh: trimesh.Trimesh, params: DecompositionParams, cache_dir: Path
+) -> tuple[list[Hull], bool]:
     """Convex hulls of `mesh`, from the cache when this mesh was decomposed with these parameters
     before. Returns (hulls, cache_hit)."""
     path = Path(cache_dir) / "coacd" / f"{_cache_key(mesh, params)}.npz"
@@ -559,9 +588,10 @@ def summarise(index: dict) -> Iterable[str]:
         f"max union-volume error {t['max_volume_error']:.1%}, {t['decompose_seconds']:.1f} s decomposing"
     )
     for e in index["objects"]:
+        cached = "  (cached)" if e["cache_hit"] else ""
         yield (
             f"  {e['name']:<22} {e['hull_count']:>3} hulls  err {e['volume_error']:6.1%}  "
-            f"{e['mass_kg'] * 1000:7.1f} g  {e['decompose_seconds']:6.2f} s{'  (cached)' if e['cache_hit'] else ''}"
+            f"{e['mass_kg'] * 1000:7.1f} g  {e['decompose_seconds']:6.2f} s{cached}"
         )
 
 

@@ -56,15 +56,23 @@ def random_quaternion(rng: np.random.Generator) -> np.ndarray:
     return q / np.linalg.norm(q)
 
 
-def _speeds(scene: CompiledScene, data: mujoco.MjData, active: Sequence[int]) -> tuple[float, float]:
+def _speeds(
+    scene: CompiledScene, data: mujoco.MjData, active: Sequence[int]
+) -> tuple[float, float]:
     """Largest linear (m/s) and angular (rad/s) speed over the active instances."""
     adr = np.array([scene.instances[i].qvel_adr for i in active])
     vel = data.qvel[adr[:, None] + np.arange(6)]
-    return float(np.linalg.norm(vel[:, :3], axis=1).max()), float(np.linalg.norm(vel[:, 3:], axis=1).max())
+    return float(np.linalg.norm(vel[:, :3], axis=1).max()), float(
+        np.linalg.norm(vel[:, 3:], axis=1).max()
+    )
 
 
 def settle(
-    scene: CompiledScene, data: mujoco.MjData, active: Sequence[int], params: SettleParams, max_steps: int
+    scene: CompiledScene,
+    data: mujoco.MjData,
+    active: Sequence[int],
+    params: SettleParams,
+    max_steps: int,
 ) -> tuple[int, bool]:
     """Step until every active instance is below both speed tolerances (checked every
     SETTLE_CHECK_EVERY steps) or `max_steps` is reached. Returns (steps taken, settled)."""
@@ -92,8 +100,11 @@ def heap_top(scene: CompiledScene, data: mujoco.MjData, active: Sequence[int]) -
     """Highest point of any active object's bounding sphere (m); 0 for an empty table."""
     if not active:
         return 0.0
-    z = [data.xpos[scene.instances[i].body_id, 2] + scene.assets[scene.instances[i].asset_index].bounding_radius_m
-         for i in active]
+    z = [
+        data.xpos[scene.instances[i].body_id, 2]
+        + scene.assets[scene.instances[i].asset_index].bounding_radius_m
+        for i in active
+    ]
     return float(max(z))
 
 

@@ -13,7 +13,6 @@ from datagen.gl import GL_PACKAGES
 from datagen.scene import CompiledScene
 
 
-
 @dataclass(frozen=True)
 class Frame:
     """One capture of the scene."""
@@ -53,7 +52,9 @@ class SceneRenderer:
         geom_ids = seg[..., 0]
         is_geom = seg[..., 1] == int(mujoco.mjtObj.mjOBJ_GEOM)
         lookup = self.scene.geom_to_instance
-        labels = np.where(is_geom & (geom_ids >= 0), lookup[np.clip(geom_ids, 0, len(lookup) - 1)], 0)
+        labels = np.where(
+            is_geom & (geom_ids >= 0), lookup[np.clip(geom_ids, 0, len(lookup) - 1)], 0
+        )
         colour = np.array(r.render(), dtype=np.uint8) if rgb else None
         return Frame(depth_m=depth, instance_ids=labels.astype(np.int32), rgb=colour)
 

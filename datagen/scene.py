@@ -99,7 +99,9 @@ def type_colour(index: int) -> tuple[float, float, float, float]:
     return (r, g, b, 1.0)
 
 
-def _add_mesh(spec: mujoco.MjSpec, name: str, vertices: np.ndarray, faces: np.ndarray, maxhullvert: int):
+def _add_mesh(
+    spec: mujoco.MjSpec, name: str, vertices: np.ndarray, faces: np.ndarray, maxhullvert: int
+):
     mesh = spec.add_mesh()
     mesh.name = name
     mesh.uservert = np.asarray(vertices, np.float64).ravel().tolist()
@@ -152,7 +154,13 @@ def build_spec(
         for h, (v, f) in enumerate(asset.hulls):
             hull_names.append(f"{asset.name}_hull{h}")
             _add_mesh(spec, hull_names[-1], v, f, max_hull_vertices)
-        _add_mesh(spec, f"{asset.name}_visual", asset.visual_vertices, asset.visual_faces, max_hull_vertices)
+        _add_mesh(
+            spec,
+            f"{asset.name}_visual",
+            asset.visual_vertices,
+            asset.visual_faces,
+            max_hull_vertices,
+        )
         for c in range(copies[k]):
             body = world.add_body()
             body.name = f"{asset.name}_{c}"
@@ -240,7 +248,9 @@ def park_all(scene: CompiledScene, data: mujoco.MjData) -> None:
         model.body_gravcomp[inst.body_id] = 1.0
 
 
-def activate(scene: CompiledScene, data: mujoco.MjData, index: int, pos: np.ndarray, quat: np.ndarray) -> None:
+def activate(
+    scene: CompiledScene, data: mujoco.MjData, index: int, pos: np.ndarray, quat: np.ndarray
+) -> None:
     """Bring instance `index` into the world at `pos` (m) with orientation `quat` (w, x, y, z), at rest."""
     model = scene.model
     inst = scene.instances[index]
@@ -253,7 +263,9 @@ def activate(scene: CompiledScene, data: mujoco.MjData, index: int, pos: np.ndar
     data.qvel[inst.qvel_adr : inst.qvel_adr + 6] = 0.0
 
 
-def set_pose(scene: CompiledScene, data: mujoco.MjData, index: int, pos: np.ndarray, quat: np.ndarray) -> None:
+def set_pose(
+    scene: CompiledScene, data: mujoco.MjData, index: int, pos: np.ndarray, quat: np.ndarray
+) -> None:
     inst = scene.instances[index]
     data.qpos[inst.qpos_adr : inst.qpos_adr + 3] = pos
     data.qpos[inst.qpos_adr + 3 : inst.qpos_adr + 7] = quat

@@ -198,19 +198,31 @@ def _union(solids: Sequence[Manifold]) -> Manifold:
 
 def _l_bracket_mm() -> Manifold:
     thickness, width = 5.0, 30.0
-    profile = _polygon([(0, 0), (50, 0), (50, thickness), (thickness, thickness), (thickness, 40),
-                        (0, 40)])
+    profile = _polygon(
+        [(0, 0), (50, 0), (50, thickness), (thickness, thickness), (thickness, 40), (0, 40)]
+    )
     body = _extrude_xz(profile, width)
     base_hole = _through_hole_z(32.0, width / 2, 0.0, thickness, 6.6)
-    wall_hole = _cylinder_x(3.3, -_OVERSHOOT_MM, thickness + _OVERSHOOT_MM, _SEGMENTS_SMALL,
-                            y=width / 2, z=27.0)
+    wall_hole = _cylinder_x(
+        3.3, -_OVERSHOOT_MM, thickness + _OVERSHOOT_MM, _SEGMENTS_SMALL, y=width / 2, z=27.0
+    )
     return body - base_hole - wall_hole
 
 
 def _u_channel_mm() -> Manifold:
     width, height, wall, length = 40.0, 25.0, 4.0, 70.0
-    profile = _polygon([(0, 0), (width, 0), (width, height), (width - wall, height),
-                        (width - wall, wall), (wall, wall), (wall, height), (0, height)])
+    profile = _polygon(
+        [
+            (0, 0),
+            (width, 0),
+            (width, height),
+            (width - wall, height),
+            (width - wall, wall),
+            (wall, wall),
+            (wall, height),
+            (0, height),
+        ]
+    )
     body = _extrude_xz(profile, length)
     holes = [_through_hole_z(width / 2, y, 0.0, wall, 6.6) for y in (18.0, length - 18.0)]
     return body - _union(holes)
@@ -218,22 +230,39 @@ def _u_channel_mm() -> Manifold:
 
 def _t_profile_mm() -> Manifold:
     flange_w, flange_t, stem_t, stem_h, length = 40.0, 5.0, 5.0, 30.0, 60.0
-    profile = _polygon([(-stem_t / 2, 0), (stem_t / 2, 0), (stem_t / 2, stem_h),
-                        (flange_w / 2, stem_h), (flange_w / 2, stem_h + flange_t),
-                        (-flange_w / 2, stem_h + flange_t), (-flange_w / 2, stem_h),
-                        (-stem_t / 2, stem_h)])
+    profile = _polygon(
+        [
+            (-stem_t / 2, 0),
+            (stem_t / 2, 0),
+            (stem_t / 2, stem_h),
+            (flange_w / 2, stem_h),
+            (flange_w / 2, stem_h + flange_t),
+            (-flange_w / 2, stem_h + flange_t),
+            (-flange_w / 2, stem_h),
+            (-stem_t / 2, stem_h),
+        ]
+    )
     return _extrude_xz(profile, length)
 
 
 def _flanged_tube_mm() -> Manifold:
     bore_r, tube_r, flange_r, flange_t, length = 7.0, 10.0, 22.5, 5.0, 50.0
-    profile = _polygon([(bore_r, 0), (flange_r, 0), (flange_r, flange_t), (tube_r, flange_t),
-                        (tube_r, length), (bore_r, length)])
+    profile = _polygon(
+        [
+            (bore_r, 0),
+            (flange_r, 0),
+            (flange_r, flange_t),
+            (tube_r, flange_t),
+            (tube_r, length),
+            (bore_r, length),
+        ]
+    )
     body = profile.revolve(_SEGMENTS_LARGE)
     bolt_circle_r = 16.5
     holes = [
-        _through_hole_z(bolt_circle_r * math.cos(a), bolt_circle_r * math.sin(a), 0.0, flange_t,
-                        5.5)
+        _through_hole_z(
+            bolt_circle_r * math.cos(a), bolt_circle_r * math.sin(a), 0.0, flange_t, 5.5
+        )
         for a in np.arange(4) * (math.pi / 2) + math.pi / 4
     ]
     return body - _union(holes)
@@ -243,16 +272,25 @@ def _hex_nut_mm() -> Manifold:
     # M20 nut: 30 mm across flats, 16 mm thick, bore at the thread's minor diameter.
     across_flats, thickness, bore_d = 30.0, 16.0, 17.5
     corner_r = across_flats / math.sqrt(3.0)
-    hexagon = _polygon([(corner_r * math.cos(a), corner_r * math.sin(a))
-                        for a in np.arange(6) * (math.pi / 3)])
+    hexagon = _polygon(
+        [(corner_r * math.cos(a), corner_r * math.sin(a)) for a in np.arange(6) * (math.pi / 3)]
+    )
     prism = hexagon.extrude(thickness) - _cylinder_z(
         bore_d / 2, -_OVERSHOOT_MM, thickness + _OVERSHOOT_MM, _SEGMENTS_MEDIUM
     )
     # 30-degree chamfer on both faces: intersect with a double cone of revolution.
     face_r, chamfer_h = across_flats / 2 - 0.5, 3.0
     full_r = corner_r + 0.5
-    chamfer = _polygon([(0, 0), (face_r, 0), (full_r, chamfer_h), (full_r, thickness - chamfer_h),
-                        (face_r, thickness), (0, thickness)]).revolve(_SEGMENTS_LARGE)
+    chamfer = _polygon(
+        [
+            (0, 0),
+            (face_r, 0),
+            (full_r, chamfer_h),
+            (full_r, thickness - chamfer_h),
+            (face_r, thickness),
+            (0, thickness),
+        ]
+    ).revolve(_SEGMENTS_LARGE)
     # Turn the cone by half a facet: unturned, its facet edges pass exactly through the
     # hexagon's corners and the intersection leaves vertices 1e-9 mm apart.
     chamfer = chamfer.rotate((0.0, 0.0, 180.0 / _SEGMENTS_LARGE))
@@ -269,8 +307,14 @@ def _gear_outline(teeth: int, root_r: float, pitch_r: float, tip_r: float) -> Cr
     """Trapezoidal teeth with a kink at the pitch circle: a cheap stand-in for involutes."""
     pitch_angle = 2 * math.pi / teeth
     # (fraction of the angular pitch, radius) from one root corner of a tooth to the other.
-    flank = [(-0.34, root_r), (-0.25, pitch_r), (-0.14, tip_r),
-             (0.14, tip_r), (0.25, pitch_r), (0.34, root_r)]
+    flank = [
+        (-0.34, root_r),
+        (-0.25, pitch_r),
+        (-0.14, tip_r),
+        (0.14, tip_r),
+        (0.25, pitch_r),
+        (0.34, root_r),
+    ]
     points = [
         (r * math.cos((k + f) * pitch_angle), r * math.sin((k + f) * pitch_angle))
         for k in range(teeth)
@@ -307,13 +351,19 @@ def _spring_clip_mm() -> Manifold:
     def tip(at: float, turn: float) -> list[tuple[float, float]]:
         # Half circle around the wall's mid-line at angle `at`, excluding its two ends.
         cx, cy = mid_r * math.cos(at), mid_r * math.sin(at)
-        return [(cx + tip_r * math.cos(at + turn * t), cy + tip_r * math.sin(at + turn * t))
-                for t in np.linspace(0.0, math.pi, tip_steps + 1)[1:-1]]
+        return [
+            (cx + tip_r * math.cos(at + turn * t), cy + tip_r * math.sin(at + turn * t))
+            for t in np.linspace(0.0, math.pi, tip_steps + 1)[1:-1]
+        ]
 
-    outer = [(outer_r * math.cos(t), outer_r * math.sin(t))
-             for t in np.linspace(start, stop, arc_steps + 1)]
-    inner = [(inner_r * math.cos(t), inner_r * math.sin(t))
-             for t in np.linspace(stop, start, arc_steps + 1)]
+    outer = [
+        (outer_r * math.cos(t), outer_r * math.sin(t))
+        for t in np.linspace(start, stop, arc_steps + 1)
+    ]
+    inner = [
+        (inner_r * math.cos(t), inner_r * math.sin(t))
+        for t in np.linspace(stop, start, arc_steps + 1)
+    ]
     outline = outer + tip(stop, 1.0) + inner + tip(start, -1.0)[::-1]
     return _polygon(outline).extrude(height)
 
@@ -335,12 +385,23 @@ def _pipe_elbow_mm() -> Manifold:
 
 def _stepped_block_mm() -> Manifold:
     step_len, step_h, width = 20.0, 10.0, 30.0
-    profile = _polygon([(0, 0), (3 * step_len, 0), (3 * step_len, step_h),
-                        (2 * step_len, step_h), (2 * step_len, 2 * step_h), (step_len, 2 * step_h),
-                        (step_len, 3 * step_h), (0, 3 * step_h)])
+    profile = _polygon(
+        [
+            (0, 0),
+            (3 * step_len, 0),
+            (3 * step_len, step_h),
+            (2 * step_len, step_h),
+            (2 * step_len, 2 * step_h),
+            (step_len, 2 * step_h),
+            (step_len, 3 * step_h),
+            (0, 3 * step_h),
+        ]
+    )
     body = _extrude_xz(profile, width)
-    holes = [_through_hole_z(2.5 * step_len, width / 2, 0.0, step_h, 8.0),
-             _through_hole_z(1.5 * step_len, width / 2, 0.0, 2 * step_h, 6.0)]
+    holes = [
+        _through_hole_z(2.5 * step_len, width / 2, 0.0, step_h, 8.0),
+        _through_hole_z(1.5 * step_len, width / 2, 0.0, 2 * step_h, 6.0),
+    ]
     return body - _union(holes)
 
 
@@ -350,31 +411,55 @@ def _angle_plate_with_ribs_mm() -> Manifold:
     plan = _polygon([(0, 0), (70, 0), (70, leg_w), (leg_w, leg_w), (leg_w, 50), (0, 50)])
     plate = plan.extrude(plate_t)
     c = leg_w / 2
-    ribs = (_rect(3.0, c - rib_w / 2, 55.0, c + rib_w / 2)
-            + _rect(c - rib_w / 2, 3.0, c + rib_w / 2, 37.0)).extrude(rib_h).translate(
-        (0.0, 0.0, plate_t)
+    ribs = (
+        (
+            _rect(3.0, c - rib_w / 2, 55.0, c + rib_w / 2)
+            + _rect(c - rib_w / 2, 3.0, c + rib_w / 2, 37.0)
+        )
+        .extrude(rib_h)
+        .translate((0.0, 0.0, plate_t))
     )
-    holes = [_countersunk_hole_z(63.0, c, 0.0, plate_t, 4.5, 8.5),
-             _countersunk_hole_z(c, 44.0, 0.0, plate_t, 4.5, 8.5)]
+    holes = [
+        _countersunk_hole_z(63.0, c, 0.0, plate_t, 4.5, 8.5),
+        _countersunk_hole_z(c, 44.0, 0.0, plate_t, 4.5, 8.5),
+    ]
     return _union([plate, ribs]) - _union(holes)
 
 
 def _slotted_plate_mm() -> Manifold:
     length, width, thickness, chamfer = 80.0, 40.0, 5.0, 5.0
-    plan = _polygon([(chamfer, 0), (length - chamfer, 0), (length, chamfer),
-                     (length, width - chamfer), (length - chamfer, width), (chamfer, width),
-                     (0, width - chamfer), (0, chamfer)])
+    plan = _polygon(
+        [
+            (chamfer, 0),
+            (length - chamfer, 0),
+            (length, chamfer),
+            (length, width - chamfer),
+            (length - chamfer, width),
+            (chamfer, width),
+            (0, width - chamfer),
+            (0, chamfer),
+        ]
+    )
     slots = [_obround(18.0, 62.0, y, 6.0, _SEGMENTS_SMALL) for y in (12.0, width - 12.0)]
     plate = (plan - slots[0] - slots[1]).extrude(thickness)
-    holes = [_countersunk_hole_z(x, width / 2, 0.0, thickness, 4.5, 9.0)
-             for x in (7.0, length - 7.0)]
+    holes = [
+        _countersunk_hole_z(x, width / 2, 0.0, thickness, 4.5, 9.0) for x in (7.0, length - 7.0)
+    ]
     return plate - _union(holes)
 
 
 def _flange_disc_mm() -> Manifold:
     bore_r, boss_r, disc_r, disc_t, boss_h = 6.0, 13.0, 30.0, 5.0, 3.0
-    profile = _polygon([(bore_r, 0), (disc_r, 0), (disc_r, disc_t), (boss_r, disc_t),
-                        (boss_r, disc_t + boss_h), (bore_r, disc_t + boss_h)])
+    profile = _polygon(
+        [
+            (bore_r, 0),
+            (disc_r, 0),
+            (disc_r, disc_t),
+            (boss_r, disc_t),
+            (boss_r, disc_t + boss_h),
+            (bore_r, disc_t + boss_h),
+        ]
+    )
     body = profile.revolve(_SEGMENTS_LARGE)
     bolt_circle_r = 22.0
     holes = [
@@ -390,61 +475,115 @@ def _hinge_leaf_mm() -> Manifold:
     leaf = _rect(0.0, 0.0, leaf_len, leaf_w).extrude(leaf_t).translate((0.0, 0.0, -leaf_t / 2))
     # Half-facet phase: unturned, a facet vertex sits 0.03 mm from the leaf's faces and the
     # union leaves 0.03 mm edges there.
-    knuckle = _cylinder_x(knuckle_r, 0.0, leaf_len, _SEGMENTS_MEDIUM, y=leaf_w,
-                          phase_deg=180.0 / _SEGMENTS_MEDIUM)
+    knuckle = _cylinder_x(
+        knuckle_r, 0.0, leaf_len, _SEGMENTS_MEDIUM, y=leaf_w, phase_deg=180.0 / _SEGMENTS_MEDIUM
+    )
     body = _union([leaf, knuckle])
     # Gaps where the mating leaf's knuckles go, with 0.5 mm clearance around them.
     clearance = knuckle_r + 0.5
-    gaps = [Manifold.cube((10.0, 2 * clearance + _OVERSHOOT_MM, 2 * clearance)).translate(
-        (x0, leaf_w - clearance, -clearance)) for x0 in (10.0, 30.0)]
+    gaps = [
+        Manifold.cube((10.0, 2 * clearance + _OVERSHOOT_MM, 2 * clearance)).translate(
+            (x0, leaf_w - clearance, -clearance)
+        )
+        for x0 in (10.0, 30.0)
+    ]
     pin = _cylinder_x(pin_r, -_OVERSHOOT_MM, leaf_len + _OVERSHOOT_MM, _SEGMENTS_SMALL, y=leaf_w)
-    screws = [_countersunk_hole_z(x, 11.0, -leaf_t / 2, leaf_t / 2, 3.5, 6.5)
-              for x in (10.0, 25.0, 40.0)]
+    screws = [
+        _countersunk_hole_z(x, 11.0, -leaf_t / 2, leaf_t / 2, 3.5, 6.5) for x in (10.0, 25.0, 40.0)
+    ]
     return body - _union([*gaps, pin, *screws])
 
 
 def _pulley_mm() -> Manifold:
     # V-belt pulley: 50 mm rim with a 40-degree groove, recessed web, long hub.
-    profile = _polygon([(5, -3), (9, -3), (9, 4), (15, 4), (15, 0), (25, 0), (25, 3.5), (19.5, 6),
-                        (19.5, 8), (25, 10.5), (25, 14), (15, 14), (15, 10), (9, 10), (9, 17),
-                        (5, 17)])
+    profile = _polygon(
+        [
+            (5, -3),
+            (9, -3),
+            (9, 4),
+            (15, 4),
+            (15, 0),
+            (25, 0),
+            (25, 3.5),
+            (19.5, 6),
+            (19.5, 8),
+            (25, 10.5),
+            (25, 14),
+            (15, 14),
+            (15, 10),
+            (9, 10),
+            (9, 17),
+            (5, 17),
+        ]
+    )
     return profile.revolve(_SEGMENTS_LARGE)
 
 
 def _i_beam_segment_mm() -> Manifold:
     height, flange_w, flange_t, web_t, length = 40.0, 30.0, 5.0, 4.0, 70.0
     fw, wt = flange_w / 2, web_t / 2
-    profile = _polygon([(-fw, 0), (fw, 0), (fw, flange_t), (wt, flange_t),
-                        (wt, height - flange_t), (fw, height - flange_t), (fw, height),
-                        (-fw, height), (-fw, height - flange_t), (-wt, height - flange_t),
-                        (-wt, flange_t), (-fw, flange_t)])
+    profile = _polygon(
+        [
+            (-fw, 0),
+            (fw, 0),
+            (fw, flange_t),
+            (wt, flange_t),
+            (wt, height - flange_t),
+            (fw, height - flange_t),
+            (fw, height),
+            (-fw, height),
+            (-fw, height - flange_t),
+            (-wt, height - flange_t),
+            (-wt, flange_t),
+            (-fw, flange_t),
+        ]
+    )
     return _extrude_xz(profile, length)
 
 
 def _cross_connector_mm() -> Manifold:
     outer_r, inner_r, arm_len = 9.0, 6.0, 25.0
-    outer = _union([_cylinder_x(outer_r, -arm_len, arm_len, _SEGMENTS_MEDIUM),
-                    _cylinder_y(outer_r, -arm_len, arm_len, _SEGMENTS_MEDIUM)])
+    outer = _union(
+        [
+            _cylinder_x(outer_r, -arm_len, arm_len, _SEGMENTS_MEDIUM),
+            _cylinder_y(outer_r, -arm_len, arm_len, _SEGMENTS_MEDIUM),
+        ]
+    )
     reach = arm_len + _OVERSHOOT_MM
-    inner = _union([_cylinder_x(inner_r, -reach, reach, _SEGMENTS_MEDIUM),
-                    _cylinder_y(inner_r, -reach, reach, _SEGMENTS_MEDIUM)])
+    inner = _union(
+        [
+            _cylinder_x(inner_r, -reach, reach, _SEGMENTS_MEDIUM),
+            _cylinder_y(inner_r, -reach, reach, _SEGMENTS_MEDIUM),
+        ]
+    )
     return outer - inner
 
 
 def _shaft_with_collar_mm() -> Manifold:
     shaft_r, collar_r, length, chamfer = 5.0, 11.0, 80.0, 1.0
     collar_z0, collar_z1 = 25.0, 33.0
-    profile = _polygon([(0, 0), (shaft_r - chamfer, 0), (shaft_r, chamfer),
-                        (shaft_r, collar_z0), (collar_r, collar_z0), (collar_r, collar_z1),
-                        (shaft_r, collar_z1), (shaft_r, length - chamfer),
-                        (shaft_r - chamfer, length), (0, length)])
+    profile = _polygon(
+        [
+            (0, 0),
+            (shaft_r - chamfer, 0),
+            (shaft_r, chamfer),
+            (shaft_r, collar_z0),
+            (collar_r, collar_z0),
+            (collar_r, collar_z1),
+            (shaft_r, collar_z1),
+            (shaft_r, length - chamfer),
+            (shaft_r - chamfer, length),
+            (0, length),
+        ]
+    )
     body = profile.revolve(_SEGMENTS_MEDIUM)
     # A flat ("D" cut) on the long end, 1 mm deep, and a set-screw hole in the collar.
     flat = Manifold.cube((2 * shaft_r, 2 * shaft_r + 2, 25.0 + _OVERSHOOT_MM)).translate(
         (shaft_r - 1.0, -shaft_r - 1.0, length - 25.0)
     )
-    set_screw = _cylinder_x(2.0, shaft_r, collar_r + _OVERSHOOT_MM, _SEGMENTS_SMALL,
-                            z=(collar_z0 + collar_z1) / 2)
+    set_screw = _cylinder_x(
+        2.0, shaft_r, collar_r + _OVERSHOOT_MM, _SEGMENTS_SMALL, z=(collar_z0 + collar_z1) / 2
+    )
     return body - flat - set_screw
 
 
@@ -478,8 +617,9 @@ def _triangle_prism_mm() -> Manifold:
 def _arch_mm() -> Manifold:
     length, depth, height = 100.0, 50.0, 50.0
     tunnel_r, tunnel_wall_h = 20.0, 15.0
-    tunnel = (_rect(-tunnel_r, -_OVERSHOOT_MM, tunnel_r, tunnel_wall_h)
-              + _circle(tunnel_r, _SEGMENTS_LARGE, 0.0, tunnel_wall_h))
+    tunnel = _rect(-tunnel_r, -_OVERSHOOT_MM, tunnel_r, tunnel_wall_h) + _circle(
+        tunnel_r, _SEGMENTS_LARGE, 0.0, tunnel_wall_h
+    )
     profile = _rect(-length / 2, 0.0, length / 2, height) - tunnel
     return _extrude_xz(profile, depth)
 
@@ -544,43 +684,106 @@ _WOOD_KG_M3 = 700.0
 PARTS: dict[str, ShapeSpec] = {
     s.name: s
     for s in (
-        _spec("l_bracket", "steel L bracket 50x40x30 mm, 5 mm thick, one hole per leg",
-              _STEEL_KG_M3, _l_bracket_mm),
-        _spec("u_channel", "aluminium U channel 40x25 mm, 70 mm long, two holes in the base",
-              _ALUMINIUM_KG_M3, _u_channel_mm),
-        _spec("t_profile", "aluminium T profile 40x35 mm, 60 mm long",
-              _ALUMINIUM_KG_M3, _t_profile_mm),
-        _spec("flanged_tube", "steel tube 20 mm OD, 50 mm long, 45 mm flange with 4 bolt holes",
-              _STEEL_KG_M3, _flanged_tube_mm),
-        _spec("hex_nut", "M20 hex nut, 30 mm across flats, chamfered both sides",
-              _STEEL_KG_M3, _hex_nut_mm),
-        _spec("washer", "M20 plain washer 37 mm OD, 3 mm thick (flat)",
-              _STEEL_KG_M3, _washer_mm),
-        _spec("spur_gear", "nylon spur gear, 14 teeth, module 3, keyed bore, 8 mm thick (flat)",
-              _NYLON_KG_M3, _spur_gear_mm),
-        _spec("spring_clip", "steel C clip 40 mm OD with a 70-degree opening, 6 mm wide (flat)",
-              _STEEL_KG_M3, _spring_clip_mm),
-        _spec("pipe_elbow", "PVC 90-degree pipe elbow, 22 mm OD, with straight stubs",
-              _PVC_KG_M3, _pipe_elbow_mm),
-        _spec("stepped_block", "aluminium block with three 10 mm steps and two drilled holes",
-              _ALUMINIUM_KG_M3, _stepped_block_mm),
-        _spec("angle_plate_with_ribs",
-              "aluminium L-shaped corner plate 70x50x4 mm with 3 mm ribs, countersunk (flat)",
-              _ALUMINIUM_KG_M3, _angle_plate_with_ribs_mm),
-        _spec("slotted_plate", "steel plate 80x40x5 mm, two slots, two countersunk holes (flat)",
-              _STEEL_KG_M3, _slotted_plate_mm),
-        _spec("flange_disc", "cast-iron flange disc 60 mm, 6 bolt holes, 3 mm boss (flat)",
-              _CAST_IRON_KG_M3, _flange_disc_mm),
-        _spec("hinge_leaf", "steel hinge leaf 50x28x3 mm with three knuckles (flat)",
-              _STEEL_KG_M3, _hinge_leaf_mm),
-        _spec("pulley", "aluminium V-belt pulley 50 mm, recessed web, long hub",
-              _ALUMINIUM_KG_M3, _pulley_mm),
-        _spec("i_beam_segment", "aluminium I beam 40x30 mm, 70 mm long",
-              _ALUMINIUM_KG_M3, _i_beam_segment_mm),
-        _spec("cross_connector", "PVC four-way tube cross, 18 mm OD, 50 mm across",
-              _PVC_KG_M3, _cross_connector_mm),
-        _spec("shaft_with_collar", "steel shaft 10x80 mm with a collar, set-screw hole and flat",
-              _STEEL_KG_M3, _shaft_with_collar_mm),
+        _spec(
+            "l_bracket",
+            "steel L bracket 50x40x30 mm, 5 mm thick, one hole per leg",
+            _STEEL_KG_M3,
+            _l_bracket_mm,
+        ),
+        _spec(
+            "u_channel",
+            "aluminium U channel 40x25 mm, 70 mm long, two holes in the base",
+            _ALUMINIUM_KG_M3,
+            _u_channel_mm,
+        ),
+        _spec(
+            "t_profile", "aluminium T profile 40x35 mm, 60 mm long", _ALUMINIUM_KG_M3, _t_profile_mm
+        ),
+        _spec(
+            "flanged_tube",
+            "steel tube 20 mm OD, 50 mm long, 45 mm flange with 4 bolt holes",
+            _STEEL_KG_M3,
+            _flanged_tube_mm,
+        ),
+        _spec(
+            "hex_nut",
+            "M20 hex nut, 30 mm across flats, chamfered both sides",
+            _STEEL_KG_M3,
+            _hex_nut_mm,
+        ),
+        _spec("washer", "M20 plain washer 37 mm OD, 3 mm thick (flat)", _STEEL_KG_M3, _washer_mm),
+        _spec(
+            "spur_gear",
+            "nylon spur gear, 14 teeth, module 3, keyed bore, 8 mm thick (flat)",
+            _NYLON_KG_M3,
+            _spur_gear_mm,
+        ),
+        _spec(
+            "spring_clip",
+            "steel C clip 40 mm OD with a 70-degree opening, 6 mm wide (flat)",
+            _STEEL_KG_M3,
+            _spring_clip_mm,
+        ),
+        _spec(
+            "pipe_elbow",
+            "PVC 90-degree pipe elbow, 22 mm OD, with straight stubs",
+            _PVC_KG_M3,
+            _pipe_elbow_mm,
+        ),
+        _spec(
+            "stepped_block",
+            "aluminium block with three 10 mm steps and two drilled holes",
+            _ALUMINIUM_KG_M3,
+            _stepped_block_mm,
+        ),
+        _spec(
+            "angle_plate_with_ribs",
+            "aluminium L-shaped corner plate 70x50x4 mm with 3 mm ribs, countersunk (flat)",
+            _ALUMINIUM_KG_M3,
+            _angle_plate_with_ribs_mm,
+        ),
+        _spec(
+            "slotted_plate",
+            "steel plate 80x40x5 mm, two slots, two countersunk holes (flat)",
+            _STEEL_KG_M3,
+            _slotted_plate_mm,
+        ),
+        _spec(
+            "flange_disc",
+            "cast-iron flange disc 60 mm, 6 bolt holes, 3 mm boss (flat)",
+            _CAST_IRON_KG_M3,
+            _flange_disc_mm,
+        ),
+        _spec(
+            "hinge_leaf",
+            "steel hinge leaf 50x28x3 mm with three knuckles (flat)",
+            _STEEL_KG_M3,
+            _hinge_leaf_mm,
+        ),
+        _spec(
+            "pulley",
+            "aluminium V-belt pulley 50 mm, recessed web, long hub",
+            _ALUMINIUM_KG_M3,
+            _pulley_mm,
+        ),
+        _spec(
+            "i_beam_segment",
+            "aluminium I beam 40x30 mm, 70 mm long",
+            _ALUMINIUM_KG_M3,
+            _i_beam_segment_mm,
+        ),
+        _spec(
+            "cross_connector",
+            "PVC four-way tube cross, 18 mm OD, 50 mm across",
+            _PVC_KG_M3,
+            _cross_connector_mm,
+        ),
+        _spec(
+            "shaft_with_collar",
+            "steel shaft 10x80 mm with a collar, set-screw hole and flat",
+            _STEEL_KG_M3,
+            _shaft_with_collar_mm,
+        ),
     )
 }
 
@@ -590,16 +793,30 @@ BLOCKS: dict[str, ShapeSpec] = {
         _spec("cube", "cube 50 mm", _WOOD_KG_M3, _box_mm(50.0, 50.0, 50.0)),
         _spec("cuboid_long", "cuboid 100x50x25 mm", _WOOD_KG_M3, _box_mm(100.0, 50.0, 25.0)),
         _spec("cuboid_tall", "cuboid 50x50x100 mm", _WOOD_KG_M3, _box_mm(50.0, 50.0, 100.0)),
-        _spec("plate", "square plate 60x60 mm, 25 mm thick", _WOOD_KG_M3,
-              _box_mm(60.0, 60.0, 25.0)),
-        _spec("triangle_prism", "isosceles triangular prism, base 93 mm, height 49 mm, 50 deep",
-              _WOOD_KG_M3, _triangle_prism_mm),
-        _spec("arch", "arch 100x50x50 mm with a round-topped tunnel 40 mm wide",
-              _WOOD_KG_M3, _arch_mm),
-        _spec("cylinder_short", "cylinder 50 mm diameter, 25 mm high", _WOOD_KG_M3,
-              _upright_cylinder_mm(50.0, 25.0)),
-        _spec("cylinder_tall", "cylinder 45 mm diameter, 50 mm high", _WOOD_KG_M3,
-              _upright_cylinder_mm(45.0, 50.0)),
+        _spec(
+            "plate", "square plate 60x60 mm, 25 mm thick", _WOOD_KG_M3, _box_mm(60.0, 60.0, 25.0)
+        ),
+        _spec(
+            "triangle_prism",
+            "isosceles triangular prism, base 93 mm, height 49 mm, 50 deep",
+            _WOOD_KG_M3,
+            _triangle_prism_mm,
+        ),
+        _spec(
+            "arch", "arch 100x50x50 mm with a round-topped tunnel 40 mm wide", _WOOD_KG_M3, _arch_mm
+        ),
+        _spec(
+            "cylinder_short",
+            "cylinder 50 mm diameter, 25 mm high",
+            _WOOD_KG_M3,
+            _upright_cylinder_mm(50.0, 25.0),
+        ),
+        _spec(
+            "cylinder_tall",
+            "cylinder 45 mm diameter, 50 mm high",
+            _WOOD_KG_M3,
+            _upright_cylinder_mm(45.0, 50.0),
+        ),
     )
 }
 

@@ -74,14 +74,23 @@ def run_datagen(ctx) -> None:
     todo = [s for s in shards if not writer.shard_path(ctx.run_dir, s).is_file()]
     done_scenes = cfg.scenes - sum(len(s.scene_indices) for s in todo)
     if done_scenes:
-        ctx.log.info("resuming: %d of %d scenes already in finished shards", done_scenes, cfg.scenes)
+        ctx.log.info(
+            "resuming: %d of %d scenes already in finished shards", done_scenes, cfg.scenes
+        )
     n_workers = max(1, min(cfg.workers or os.cpu_count() or 1, len(todo)))
-    ctx.log.info("%d scenes to make in %d shards with %d worker(s)", cfg.scenes - done_scenes, len(todo), n_workers)
+    ctx.log.info(
+        "%d scenes to make in %d shards with %d worker(s)",
+        cfg.scenes - done_scenes,
+        len(todo),
+        n_workers,
+    )
 
     totals: dict[str, float] = {}
     started = time.monotonic()
     made = 0
-    bar = tqdm(total=cfg.scenes, initial=done_scenes, unit="scene", dynamic_ncols=True, disable=None)
+    bar = tqdm(
+        total=cfg.scenes, initial=done_scenes, unit="scene", dynamic_ncols=True, disable=None
+    )
 
     def record(n: int, times: dict) -> None:
         nonlocal done_scenes, made
@@ -93,8 +102,13 @@ def run_datagen(ctx) -> None:
             elif not key.startswith("mean_"):
                 totals[key] = totals.get(key, 0.0) + value
         rate = made / max(time.monotonic() - started, 1e-9) * 3600.0
+        eta_s = (cfg.scenes - done_scenes) / rate * 3600.0 if rate > 0 else float("inf")
         bar.update(n)
         bar.set_postfix_str(f"{rate:,.0f} scenes/h")
+        if bar.disable:  # not a terminal: a log line per shard instead of a bar
+            ctx.log.info(
+                "%d/%d scenes, %.0f scenes/h, ETA %s", done_scenes, cfg.scenes, rate, _hms(eta_s)
+            )
         ctx.report_progress(done_scenes, cfg.scenes, "scenes", force=True)
 
     jobs = [(shard, str(ctx.run_dir)) for shard in todo]
@@ -110,7 +124,9 @@ def run_datagen(ctx) -> None:
         elif jobs:
             # spawn, not fork: each worker owns its GL context and MuJoCo model.
             ctx_mp = multiprocessing.get_context("spawn")
-            with ctx_mp.Pool(n_workers, initializer=_init_worker, initargs=(str(objects_dir), cfg, seed)) as pool:
+            with ctx_mp.Pool(
+                n_workers, initializer=_init_worker, initargs=(str(objects_dir), cfg, seed)
+            ) as pool:
                 for _, n, times in pool.imap_unordered(_run_shard, jobs):
                     record(n, times)
     finally:
@@ -126,7 +142,9 @@ def run_datagen(ctx) -> None:
         "object_set": {
             "name": cfg.objects,
             "objects_run": str(objects_dir.name),
-            "objects": [{"name": a.name, "asset_hash": a.asset_hash, "mass_kg": a.mass_kg} for a in assets],
+            "objects": [
+                {"name": a.name, "asset_hash": a.asset_hash, "mass_kg": a.mass_kg} for a in assets
+            ],
         },
         "camera": camera_of(cfg).to_json(),
         "depth_scale_m": cfg.depth_scale_m,
@@ -147,8 +165,17 @@ def run_datagen(ctx) -> None:
             **{k: round(v, 6) for k, v in totals.items()},
         }
         coco.write_json_atomic(ctx.run_dir / f"timings_{int(time.time())}.json", timings)
-        ctx.log.info("made %d scenes in %.1f s (%.0f scenes/h)", made, wall, timings["scenes_per_hour"])
+        ctx.log.info(
+            "made %d scenes in %.1f s (%.0f scenes/h)", made, wall, timings["scenes_per_hour"]
+        )
     ctx.log.info("dataset: %s (%s)", dataset_dir, dataset["counts"])
+
+
+def _hms(seconds: float) -> str:
+    if seconds == float("inf"):
+        return "?"
+    s = int(seconds)
+    return f"{s // 3600}:{s % 3600 // 60:02d}:{s % 60:02d}"
 
 
 def _plain(cfg) -> dict:

@@ -33,7 +33,9 @@ from datagen.render import Frame
 
 SPLITS = ("train", "val", "test")
 DATASET_DIR = "dataset"  # inside a datagen run folder, beside shards/
-SPLIT_STREAM = 2**32 - 1  # SeedSequence([seed, SPLIT_STREAM]) draws the split; scenes use [seed, i, a]
+SPLIT_STREAM = (
+    2**32 - 1
+)  # SeedSequence([seed, SPLIT_STREAM]) draws the split; scenes use [seed, i, a]
 VISIBLE_HISTOGRAM_BINS = 10
 UINT16_MAX = 65535
 
@@ -104,10 +106,16 @@ def write_scene(
     stem = scene_stem(record.index)
     depth_file = f"depth/{stem}.png"
     _write_png_atomic(dataset_dir / depth_file, encode_depth(frame.depth_m, cfg.depth_scale_m))
-    extra: dict = {"scene_index": record.index, "depth_file": depth_file, "scene_file": f"scenes/{stem}.json"}
+    extra: dict = {
+        "scene_index": record.index,
+        "depth_file": depth_file,
+        "scene_file": f"scenes/{stem}.json",
+    }
     if frame.rgb is not None:
         extra["rgb_file"] = f"rgb/{stem}.png"
-        _write_png_atomic(dataset_dir / extra["rgb_file"], cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2BGR))
+        _write_png_atomic(
+            dataset_dir / extra["rgb_file"], cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2BGR)
+        )
     visible = {a.instance_id: a for a in annotations}
     objects = []
     for obj in record.objects:
@@ -215,7 +223,9 @@ def finalize_dataset(
     docs = [read_shard(work_dir, shard) for shard in shards]
     missing = [s.index for s, d in zip(shards, docs, strict=True) if d is None]
     if missing:
-        raise DatasetError(f"shards {missing[:5]} are unfinished; run the stage again to finish them")
+        raise DatasetError(
+            f"shards {missing[:5]} are unfinished; run the stage again to finish them"
+        )
     n_scenes = sum(len(s.scene_indices) for s in shards)
     split = split_of_scenes(n_scenes, seed, metadata["config"]["split_fractions"])
     # Re-cut each shard's COCO into one part per split, keeping scene order.
@@ -235,7 +245,9 @@ def finalize_dataset(
     counts = {}
     (dataset_dir / "annotations").mkdir(parents=True, exist_ok=True)
     for name in SPLITS:
-        merged = coco.merge_coco(parts[name], info={"description": f"{metadata['name']} {name}", "split": name})
+        merged = coco.merge_coco(
+            parts[name], info={"description": f"{metadata['name']} {name}", "split": name}
+        )
         coco.write_json_atomic(dataset_dir / "annotations" / f"{name}.json", merged)
         counts[name] = {"images": len(merged["images"]), "annotations": len(merged["annotations"])}
 
@@ -259,15 +271,25 @@ def summarise_stats(rows: Sequence[dict]) -> dict:
     return {
         "scenes": len(rows),
         "objects_per_scene": {
-            "min": min(n_objects), "max": max(n_objects), "mean": float(np.mean(n_objects)),
+            "min": min(n_objects),
+            "max": max(n_objects),
+            "mean": float(np.mean(n_objects)),
             "histogram": {str(k): n_objects.count(k) for k in sorted(set(n_objects))},
         },
-        "visible_objects_per_scene": {"min": min(n_visible), "max": max(n_visible), "mean": float(np.mean(n_visible))},
+        "visible_objects_per_scene": {
+            "min": min(n_visible),
+            "max": max(n_visible),
+            "mean": float(np.mean(n_visible)),
+        },
         "hidden_objects": int(sum(n_objects) - sum(n_visible)),
         "visible_fraction_histogram": {
-            "edges": [float(e) for e in edges], "counts": [int(c) for c in hist],
+            "edges": [float(e) for e in edges],
+            "counts": [int(c) for c in hist],
         },
-        "rejected_attempts": {"total": int(sum(reasons.values())), "by_reason": dict(sorted(reasons.items()))},
+        "rejected_attempts": {
+            "total": int(sum(reasons.values())),
+            "by_reason": dict(sorted(reasons.items())),
+        },
         "max_penetration_m": {"max": float(max(pen)), "mean": float(np.mean(pen))},
         "per_scene": list(rows),
     }
@@ -288,10 +310,14 @@ class DatasetReport:
 
     def summary(self) -> str:
         head = f"{self.dataset_dir}: " + ", ".join(
-            f"{name} {c['images']} images / {c['annotations']} annotations" for name, c in self.counts.items()
+            f"{name} {c['images']} images / {c['annotations']} annotations"
+            for name, c in self.counts.items()
         )
         if self.ok:
-            return head + "\nvalid: every COCO rule holds, every RLE decodes to its area and bbox, every file exists"
+            return (
+                head
+                + "\nvalid: every COCO rule holds, every RLE decodes to its area and bbox, every file exists"
+            )
         return head + f"\nINVALID ({len(self.problems)} problems):\n  " + "\n  ".join(self.problems)
 
 
@@ -322,7 +348,9 @@ def validate_dataset(dataset_dir: Path) -> DatasetReport:
             scene_indices.append(image.get("scene_index"))
             for key in ("scene_file", "rgb_file"):
                 if key in image and not (dataset_dir / image[key]).is_file():
-                    report.problems.append(f"{name}.json: image {image['id']}: {key} {image[key]} is missing")
+                    report.problems.append(
+                        f"{name}.json: image {image['id']}: {key} {image[key]} is missing"
+                    )
     expected = meta.get("counts", {}).get("scenes")
     if sorted(scene_indices) != list(range(len(scene_indices))) or len(scene_indices) != expected:
         report.problems.append(

@@ -27,7 +27,9 @@ DIST_NAME = "push-to-see"
 
 def canonical_json(obj: Any) -> str:
     """JSON with sorted keys and no whitespace: the same data always gives the same text."""
-    return json.dumps(obj, sort_keys=True, separators=(",", ":"), ensure_ascii=True, allow_nan=False)
+    return json.dumps(
+        obj, sort_keys=True, separators=(",", ":"), ensure_ascii=True, allow_nan=False
+    )
 
 
 def sha256_text(text: str) -> str:
@@ -69,11 +71,13 @@ def package_dir(package: str) -> Path:
     """The folder of an importable top-level package, found without importing it."""
     spec = importlib.util.find_spec(package)
     if spec is None or not spec.submodule_search_locations:
-        raise StageError(f"package '{package}' cannot be found; is the toolkit installed (make install)?")
+        raise StageError(
+            f"package '{package}' cannot be found; is the toolkit installed (make install)?"
+        )
     return Path(next(iter(spec.submodule_search_locations)))
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def code_version(package: str) -> dict[str, str]:
     """{"version": distribution version, "source_sha256": hash of the package's source}."""
     try:

@@ -35,7 +35,11 @@ def _add_config_args(parser: argparse.ArgumentParser) -> None:
         help=f"config preset ({', '.join(config_mod.available_presets())}; default %(default)s)",
     )
     parser.add_argument(
-        "--config", action="append", default=[], metavar="FILE", help="TOML config file (repeatable)"
+        "--config",
+        action="append",
+        default=[],
+        metavar="FILE",
+        help="TOML config file (repeatable)",
     )
     parser.add_argument(
         "--set",
@@ -126,8 +130,11 @@ def _cmd_objects(args: argparse.Namespace) -> int:
     if args.objects_cmd == "show":
         from datagen import viz
 
+        # Through the runner, so the set is decomposed first (or taken from the cache).
+        full = runner.replace_section(_load(args), "objects", set=args.name)
+        plan = runner.run_stage(STAGES, full, "objects")
         out = Path(args.out or f"{args.name}_objects.png")
-        paths = viz.show_object_set(args.name, _load(args), out)
+        paths = viz.show_object_set(args.name, plan[-1].run_dir, out)
         for path in paths:
             print(f"wrote {path}")
         return 0
@@ -145,7 +152,9 @@ def _cmd_validate(args: argparse.Namespace) -> int:
 def _cmd_view(args: argparse.Namespace) -> int:
     from datagen import viz
 
-    for path in viz.view_scene(Path(args.dataset), args.scene, Path(args.out) if args.out else None):
+    for path in viz.view_scene(
+        Path(args.dataset), args.scene, Path(args.out) if args.out else None
+    ):
         print(f"wrote {path}")
     return 0
 
@@ -164,7 +173,9 @@ def build_parser() -> argparse.ArgumentParser:
     _add_config_args(p)
     p.set_defaults(func=_cmd_run)
 
-    p = sub.add_parser("status", help="every stage's state for a config: missing, partial, complete")
+    p = sub.add_parser(
+        "status", help="every stage's state for a config: missing, partial, complete"
+    )
     p.add_argument("--json", action="store_true", help="machine-readable output")
     _add_config_args(p)
     p.set_defaults(func=_cmd_status)
@@ -183,18 +194,28 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("dir", help="folder of meshes (obj, stl, ply, glb, gltf, off)")
     q.add_argument("--name", required=True, help="name of the new object set")
     size = q.add_mutually_exclusive_group()
-    size.add_argument("--scale", type=float, default=None, help="multiply coordinates by S (e.g. 0.001 for mm)")
     size.add_argument(
-        "--target-size", type=float, default=None, metavar="METRES", help="scale each object to this largest extent"
+        "--scale", type=float, default=None, help="multiply coordinates by S (e.g. 0.001 for mm)"
     )
-    q.add_argument("--density", type=float, default=1200.0, help="density in kg/m^3 (default %(default)s)")
+    size.add_argument(
+        "--target-size",
+        type=float,
+        default=None,
+        metavar="METRES",
+        help="scale each object to this largest extent",
+    )
+    q.add_argument(
+        "--density", type=float, default=1200.0, help="density in kg/m^3 (default %(default)s)"
+    )
     q.add_argument("--strict", action="store_true", help="stop at the first unusable mesh")
     _add_config_args(q)
     q = osub.add_parser("list", help="the object sets with their object counts")
     _add_config_args(q)
     q = osub.add_parser("show", help="contact sheet PNG (hulls coloured) and a rerun recording")
     q.add_argument("name", help="object set name")
-    q.add_argument("--out", default=None, help="PNG path (default NAME_objects.png); the .rrd goes beside it")
+    q.add_argument(
+        "--out", default=None, help="PNG path (default NAME_objects.png); the .rrd goes beside it"
+    )
     _add_config_args(q)
     p.set_defaults(func=_cmd_objects)
 

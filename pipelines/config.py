@@ -32,7 +32,9 @@ DEFAULT_PRESET = "paper"
 class Config:
     """Root config: global keys plus one section per stage family."""
 
-    seed: int = field(default=0, metadata={"help": "master seed; scene i uses SeedSequence([seed, i])"})
+    seed: int = field(
+        default=0, metadata={"help": "master seed; scene i uses SeedSequence([seed, i])"}
+    )
     run_root: str = field(default="data/runs", metadata={"help": "where stage outputs live"})
     cache_root: str = field(default="data/cache", metadata={"help": "content-addressed caches"})
     objects: ObjectsConfig = field(default_factory=ObjectsConfig)
@@ -121,9 +123,11 @@ def _closest_first(name: str, allowed: Iterable[str]) -> list[str]:
 def _unknown_key(key: str, name: str, allowed: Iterable[str], source: str) -> ConfigError:
     ranked = _closest_first(name, allowed)
     prefix = key[: len(key) - len(name)]
-    hint = f" Did you mean '{prefix}{ranked[0]}'?" if ranked and difflib.SequenceMatcher(
-        None, name, ranked[0]
-    ).ratio() >= 0.6 else ""
+    hint = (
+        f" Did you mean '{prefix}{ranked[0]}'?"
+        if ranked and difflib.SequenceMatcher(None, name, ranked[0]).ratio() >= 0.6
+        else ""
+    )
     return ConfigError(
         f"unknown config key '{key}' in {source}.{hint} Allowed keys here: {', '.join(ranked)}."
     )
@@ -141,7 +145,9 @@ def _check_layer(schema: type, data: Mapping[str, Any], source: str, prefix: str
         tp = hints[name]
         if dataclasses.is_dataclass(tp):
             if not isinstance(value, Mapping):
-                raise ConfigError(f"config key '{key}' is a section ([{key}]), got {value!r} in {source}.")
+                raise ConfigError(
+                    f"config key '{key}' is a section ([{key}]), got {value!r} in {source}."
+                )
             out[name] = _check_layer(tp, value, source, prefix=f"{key}.")
         else:
             try:
@@ -188,7 +194,9 @@ def _field_type(schema: type, dotted: str, source: str) -> Any:
     parts = dotted.split(".")
     for i, name in enumerate(parts):
         if not dataclasses.is_dataclass(tp):
-            raise ConfigError(f"config key '{dotted}' in {source}: '{'.'.join(parts[:i])}' is not a section.")
+            raise ConfigError(
+                f"config key '{dotted}' in {source}: '{'.'.join(parts[:i])}' is not a section."
+            )
         fields = {f.name for f in dataclasses.fields(tp)}
         if name not in fields:
             raise _unknown_key(dotted, name, fields, source)
@@ -201,16 +209,21 @@ def parse_override(schema: type, text: str) -> dict:
     (`3`, `0.5`, `true`, `[0.8, 0.1, 0.1]`); string fields take the text as it is."""
     source = f"--set {text}"
     if "=" not in text:
-        raise ConfigError(f"bad override '{text}': expected section.key=value (e.g. datagen.scenes=200).")
+        raise ConfigError(
+            f"bad override '{text}': expected section.key=value (e.g. datagen.scenes=200)."
+        )
     dotted, raw = (s.strip() for s in text.split("=", 1))
     if dotted.startswith("global."):
         dotted = dotted.removeprefix("global.")
     tp = _field_type(schema, dotted, source)
     if dataclasses.is_dataclass(tp):
-        raise ConfigError(f"'{dotted}' is a section; set one of its keys, e.g. {dotted}.<key>=value.")
-    if tp is str or (typing.get_origin(tp) is typing.Literal and all(
-        isinstance(a, str) for a in typing.get_args(tp)
-    )):
+        raise ConfigError(
+            f"'{dotted}' is a section; set one of its keys, e.g. {dotted}.<key>=value."
+        )
+    if tp is str or (
+        typing.get_origin(tp) is typing.Literal
+        and all(isinstance(a, str) for a in typing.get_args(tp))
+    ):
         value: Any = raw[1:-1] if len(raw) >= 2 and raw[0] == raw[-1] and raw[0] in "'\"" else raw
     else:
         try:
@@ -254,10 +267,14 @@ def load_config(
         ranked = _closest_first(preset, available_presets(preset_dir))
         raise ConfigError(f"unknown preset '{preset}'. Available presets: {', '.join(ranked)}.")
     layers = [
-        _check_layer(schema, _read_toml(preset_dir / f"{preset}.toml", "preset"), f"preset '{preset}'")
+        _check_layer(
+            schema, _read_toml(preset_dir / f"{preset}.toml", "preset"), f"preset '{preset}'"
+        )
     ]
     for path in files:
-        layers.append(_check_layer(schema, _read_toml(Path(path), "config file"), f"config file '{path}'"))
+        layers.append(
+            _check_layer(schema, _read_toml(Path(path), "config file"), f"config file '{path}'")
+        )
     for text in overrides:
         layers.append(parse_override(schema, text))
     merged: dict = {}

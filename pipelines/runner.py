@@ -18,7 +18,7 @@ import socket
 import time
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
@@ -50,7 +50,9 @@ class StageContext:
             return
         self._last_progress = now
         cache.write_json_atomic(
-            self.run_dir / "progress.json", {"done": done, "total": total, "unit": unit}, indent=None
+            self.run_dir / "progress.json",
+            {"done": done, "total": total, "unit": unit},
+            indent=None,
         )
 
 
@@ -206,7 +208,7 @@ def describe(planned: PlannedStage) -> str:
 
 
 def _now() -> str:
-    return datetime.now(timezone.utc).isoformat(timespec="seconds")
+    return datetime.now(UTC).isoformat(timespec="seconds")
 
 
 def _write_lock(planned: PlannedStage, **fields: Any) -> dict:
@@ -275,7 +277,12 @@ def _execute(planned: PlannedStage, upstream_dirs: dict[str, Path], force: bool)
         except BaseException as exc:
             _write_lock(
                 planned,
-                **{**base, "status": "failed", "ended_at": _now(), "error": f"{type(exc).__name__}: {exc}"},
+                **{
+                    **base,
+                    "status": "failed",
+                    "ended_at": _now(),
+                    "error": f"{type(exc).__name__}: {exc}",
+                },
             )
             raise
         finally:
@@ -341,7 +348,9 @@ def status(registry: StageRegistry, config: Any) -> list[PlannedStage]:
 
 def replace_section(config: Any, section: str, **changes: Any) -> Any:
     """`config` with some keys of one section changed (configs are frozen)."""
-    return dataclasses.replace(config, **{section: dataclasses.replace(getattr(config, section), **changes)})
+    return dataclasses.replace(
+        config, **{section: dataclasses.replace(getattr(config, section), **changes)}
+    )
 
 
 __all__ = [

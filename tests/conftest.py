@@ -18,7 +18,11 @@ def blocks_run(tmp_path_factory) -> Path:
     cfg = ObjectsConfig(set="blocks")
     obj_set = objects.load_set("blocks", root / "objects")
     objects.decompose_set(
-        obj_set, objects.DecompositionParams.from_config(cfg), root / "cache", root / "run", workers=1
+        obj_set,
+        objects.DecompositionParams.from_config(cfg),
+        root / "cache",
+        root / "run",
+        workers=1,
     )
     return root / "run"
 
@@ -30,6 +34,14 @@ def blocks_assets(blocks_run):
 
 def tiny_datagen_config(**changes) -> DatagenConfig:
     """A datagen config small enough for tests: 96x96 images, 5-7 blocks per scene."""
-    base = dict(scenes=6, objects="blocks", image_size=96, min_objects=5, max_objects=7, shard_size=2, workers=1)
+    base = dict(
+        scenes=6,
+        objects="blocks",
+        image_size=96,
+        min_objects=5,
+        max_objects=7,
+        shard_size=2,
+        workers=1,
+    )
     base.update(changes)
     return DatagenConfig(**base)

@@ -6,10 +6,10 @@ import json
 import logging
 import subprocess
 import sys
+import tomllib
 from pathlib import Path
 
 import pytest
-import tomllib
 
 from pipelines import cache, cli, runner
 from pipelines.config import load_config

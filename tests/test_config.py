@@ -3,10 +3,10 @@
 from __future__ import annotations
 
 import dataclasses
+import tomllib
 from pathlib import Path
 
 import pytest
-import tomllib
 
 from pipelines import config
 from pipelines.config import Config, ConfigError, load_config, to_toml

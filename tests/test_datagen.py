@@ -47,7 +47,9 @@ def _instance_of(worker: HeapWorker, name: str, copy: int = 0) -> int:
 
 def test_cube_dropped_on_table_rests_at_half_height(worker):
     cube = _instance_of(worker, "cube")
-    result = physics.drop_and_settle(worker.scene, worker.data, [cube], worker.params, scene_rng(0, 0, 0))
+    result = physics.drop_and_settle(
+        worker.scene, worker.data, [cube], worker.params, scene_rng(0, 0, 0)
+    )
     assert result.ok, result.reason
     pos, quat = pose_of(worker.scene, worker.data, cube)
     assert pos[2] == pytest.approx(CUBE_HALF_M, abs=1e-3)
@@ -68,11 +70,20 @@ def _pixel_of(worker: HeapWorker, xyz) -> tuple[int, int]:
 def test_depth_of_box_top_matches_geometry(worker):
     centre = np.array([0.04, -0.03, CUBE_HALF_M])
     frame = worker.pose_scene(
-        [{"body": "cube_0", "instance_id": 1, "position_m": centre.tolist(), "quaternion_wxyz": [1, 0, 0, 0]}]
+        [
+            {
+                "body": "cube_0",
+                "instance_id": 1,
+                "position_m": centre.tolist(),
+                "quaternion_wxyz": [1, 0, 0, 0],
+            }
+        ]
     )
     row, col = _pixel_of(worker, centre + [0, 0, CUBE_HALF_M])
     cam = worker.scene.camera
-    assert frame.depth_m[row, col] == pytest.approx(cam.height_m - 2 * CUBE_HALF_M, abs=DEPTH_TOLERANCE_M)
+    assert frame.depth_m[row, col] == pytest.approx(
+        cam.height_m - 2 * CUBE_HALF_M, abs=DEPTH_TOLERANCE_M
+    )
     assert frame.instance_ids[row, col] == 1
     # The table far from the cube is at the camera height, and unlabelled.
     assert frame.depth_m[5, 5] == pytest.approx(cam.height_m, abs=DEPTH_TOLERANCE_M)
@@ -101,12 +112,24 @@ def test_masks_are_where_each_object_is_the_nearest_surface(worker):
 
 def test_hidden_object_gets_no_annotation_but_stays_in_scene_file(worker, tmp_path):
     objects = [
-        {"body": "cube_0", "instance_id": 1, "position_m": [0.0, 0.0, CUBE_HALF_M], "quaternion_wxyz": [1, 0, 0, 0]},
+        {
+            "body": "cube_0",
+            "instance_id": 1,
+            "position_m": [0.0, 0.0, CUBE_HALF_M],
+            "quaternion_wxyz": [1, 0, 0, 0],
+        },
         # Below the table plane: in the scene, invisible from above.
-        {"body": "cube_1", "instance_id": 2, "position_m": [0.1, 0.1, -0.2], "quaternion_wxyz": [1, 0, 0, 0]},
+        {
+            "body": "cube_1",
+            "instance_id": 2,
+            "position_m": [0.1, 0.1, -0.2],
+            "quaternion_wxyz": [1, 0, 0, 0],
+        },
     ]
     frame = worker.pose_scene(objects)
-    record = writer.SceneRecord(index=0, seed=[0, 0, 0], objects=[{**o, "name": "cube"} for o in objects])
+    record = writer.SceneRecord(
+        index=0, seed=[0, 0, 0], objects=[{**o, "name": "cube"} for o in objects]
+    )
     anns = coco.annotate_instances(frame.instance_ids, {1: "cube", 2: "cube"})
     dataset = tmp_path / "dataset"
     for sub in ("depth", "scenes"):
@@ -153,7 +176,9 @@ def _run_dir(cfg) -> Path:
 
 def _dataset_files(run_dir: Path) -> dict[str, bytes]:
     root = run_dir / writer.DATASET_DIR
-    return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
+    return {
+        str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()
+    }
 
 
 @pytest.fixture(scope="module")
@@ -184,7 +209,12 @@ def test_coco_splits_load_and_ground_truth_scores_ap_one(small_dataset):
 
     def results() -> list[dict]:  # fresh each time: loadRes adds keys to what it is given
         return [
-            {"image_id": a["image_id"], "category_id": 1, "segmentation": dict(a["segmentation"]), "score": 1.0}
+            {
+                "image_id": a["image_id"],
+                "category_id": 1,
+                "segmentation": dict(a["segmentation"]),
+                "score": 1.0,
+            }
             for a in gt.dataset["annotations"]
         ]
 
@@ -222,28 +252,30 @@ def test_dataset_is_identical_with_one_and_two_workers(small_dataset, tmp_path):
     assert _dataset_files(two) == _dataset_files(small_dataset)
 
 
-def test_killed_run_resumes_byte_identical(small_dataset, tmp_path):
-    _, overrides = _config(tmp_path, scenes=6)
-    # Warm the objects stage so the killed process spends its time in datagen.
+def test_killed_run_resumes_byte_identical(tmp_path):
+    _, overrides = _config(tmp_path / "killed", scenes=10)
     cfg = config_mod.load_config("smoke", overrides=overrides)
+    # Warm the objects stage so the killed process spends its time in datagen.
     runner.run_stage(STAGES, cfg, "objects", echo=lambda _: None)
     cmd = [sys.executable, "-m", "pipelines.cli", "run", "datagen", "--preset", "smoke"]
     cmd += [a for o in overrides for a in ("--set", o)]
-    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
-    plan = runner.plan_stage(STAGES, cfg, "datagen")
-    shards = plan[-1].run_dir / "shards"
-    deadline = time.monotonic() + 120
-    while not (shards / "shard_00000.json").exists():
-        assert proc.poll() is None, "the run ended before it could be killed"
-        assert time.monotonic() < deadline, "no shard finished in time"
-        time.sleep(0.05)
-    os.kill(proc.pid, signal.SIGKILL)
-    proc.wait()
-    assert not (plan[-1].run_dir / writer.DATASET_DIR / "dataset.json").exists()
-    assert runner.plan_stage(STAGES, cfg, "datagen")[-1].state == "partial"
+    log = tmp_path / "killed.log"
+    with open(log, "wb") as err:
+        proc = subprocess.Popen(cmd, stdout=err, stderr=err)
+        shards = runner.plan_stage(STAGES, cfg, "datagen")[-1].run_dir / "shards"
+        deadline = time.monotonic() + 120
+        while not (shards / "shard_00000.json").exists():
+            assert proc.poll() is None, f"the run ended before it was killed:\n{log.read_text()}"
+            assert time.monotonic() < deadline, "no shard finished in time"
+            time.sleep(0.01)
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait()
+    planned = runner.plan_stage(STAGES, cfg, "datagen")[-1]
+    assert planned.state == "partial"
+    assert not (planned.run_dir / writer.DATASET_DIR / "dataset.json").exists()
 
     resumed = _run_dir(cfg)
     lock = json.loads((resumed / "lock.json").read_text())
     assert lock["status"] == "complete" and lock["attempts"] == 2
-    assert _dataset_files(resumed) == _dataset_files(small_dataset)
+    uninterrupted, _ = _config(tmp_path / "whole", scenes=10)
+    assert _dataset_files(resumed) == _dataset_files(_run_dir(uninterrupted))

@@ -92,8 +92,10 @@ def test_block_dimensions(shape_name: str) -> None:
 
 
 def test_most_parts_are_non_convex() -> None:
-    ratios = {name: _mesh("parts", name).volume / _mesh("parts", name).convex_hull.volume
-              for name in PARTS}
+    ratios = {
+        name: _mesh("parts", name).volume / _mesh("parts", name).convex_hull.volume
+        for name in PARTS
+    }
     non_convex = [name for name, ratio in ratios.items() if ratio < NON_CONVEX_RATIO]
     assert len(non_convex) >= 12, ratios
 
