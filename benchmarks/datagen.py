@@ -9,6 +9,13 @@ and prints one JSON document. Nothing here is asserted: the figures go into the 
 
 from __future__ import annotations
 
+import sys
+from pathlib import Path
+
+# Run as a script, this file's folder comes first on sys.path and its name would shadow the
+# `datagen` package: drop that entry before importing the toolkit.
+sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
+
 import argparse
 import json
 import multiprocessing
@@ -17,7 +24,6 @@ import platform
 import tempfile
 import time
 from dataclasses import replace
-from pathlib import Path
 
 import datagen  # noqa: F401  (GL backend before mujoco)
 from datagen import writer

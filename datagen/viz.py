@@ -15,6 +15,7 @@ import colorsys
 import json
 import logging
 import math
+import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -174,8 +175,11 @@ def load_scene(dataset_dir: Path, scene_index: int) -> SceneData:
 def instance_masks(scene: SceneData) -> dict[int, np.ndarray]:
     """instance id -> (H, W) bool mask of every annotated instance, decoded from its RLE."""
     masks = {}
-    for ann in scene.annotations:
-        masks[int(ann["instance_id"])] = mask_utils.decode(ann["segmentation"]).astype(bool)
+    with warnings.catch_warnings():
+        # pycocotools' decode trips a harmless numpy 2 "copy keyword" DeprecationWarning.
+        warnings.simplefilter("ignore", DeprecationWarning)
+        for ann in scene.annotations:
+            masks[int(ann["instance_id"])] = mask_utils.decode(ann["segmentation"]).astype(bool)
     return masks
 
 
@@ -283,6 +287,11 @@ def _fit_line(text: str, width_px: int, scale: float) -> str:
     return text
 
 
+def _enlarge(mask: np.ndarray, factor: int) -> np.ndarray:
+    """A bool mask blown up by an integer factor, each pixel a factor x factor block."""
+    return np.kron(mask, np.ones((factor, factor), bool))
+
+
 def render_overlay(scene: SceneData) -> np.ndarray:
     """The overlay as a BGR uint8 image, `overlay_scale` times the scene's size: grey depth,
     each annotated instance blended in its colour and outlined, named "name#id" at its centroid,
@@ -293,12 +302,7 @@ def render_overlay(scene: SceneData) -> np.ndarray:
     image = cv2.cvtColor(
         cv2.resize(grey, (w * s, h * s), interpolation=cv2.INTER_NEAREST), cv2.COLOR_GRAY2BGR
     )
-    big_masks = {
-        iid: cv2.resize(m.astype(np.uint8), (w * s, h * s), interpolation=cv2.INTER_NEAREST).astype(
-            bool
-        )
-        for iid, m in instance_masks(scene).items()
-    }
+    big_masks = {iid: _enlarge(m, s) for iid, m in instance_masks(scene).items()}
     # Blend every mask first, then draw all outlines and labels, so no fill covers a label.
     for iid, mask in big_masks.items():
         bgr = np.array(distinct_colour(iid)[::-1], np.float32)
@@ -346,25 +350,27 @@ def _write_png(path: Path, image: np.ndarray) -> None:
 # --------------------------------------------------------------------------- scene recording
 
 
-def _objects_run_dir(scene: SceneData) -> Path:
+def _objects_run_dir(scene: SceneData) -> Path | None:
     """Where the dataset's objects run should be: <run_root>/objects/<name>, with run_root three
-    levels above the dataset folder (<run_root>/datagen/<fingerprint>/dataset)."""
-    name = scene.meta.get("object_set", {}).get("objects_run", "")
+    levels above the dataset folder (<run_root>/datagen/<fingerprint>/dataset); None when the
+    dataset names no objects run or sits too high for a run root."""
+    name = scene.meta.get("object_set", {}).get("objects_run")
     parents = scene.dataset_dir.resolve().parents
-    run_root = parents[2] if len(parents) > 2 else parents[-1]
-    return run_root / "objects" / str(name)
+    if not name or len(parents) < 3:
+        return None
+    return parents[2] / "objects" / str(name)
 
 
 def _scene_assets(scene: SceneData) -> dict[str, ObjectAsset]:
     """The scene's object assets by name, or {} (with a warning) when the objects run that
     made the dataset is not found."""
     run_dir = _objects_run_dir(scene)
-    if not (run_dir / "objects.json").is_file():
+    if run_dir is None or not (run_dir / "objects.json").is_file():
         log.warning(
-            "objects run %s not found: logging object centres as points instead of meshes. Keep the "
-            "dataset at <run_root>/datagen/<fingerprint>/dataset beside <run_root>/objects/, or rerun "
-            "`pipelines run objects` with the dataset's config.",
-            run_dir,
+            "objects run %s not found: logging object centres as points instead of meshes. "
+            "Keep the dataset at <run_root>/datagen/<fingerprint>/dataset beside "
+            "<run_root>/objects/, or rerun `pipelines run objects` with the dataset's config.",
+            run_dir or "(dataset.json names none)",
         )
         return {}
     return {a.name: a for a in load_assets(run_dir)}
@@ -612,8 +618,12 @@ def contact_sheet(assets: Sequence[ObjectAsset], out_png: Path, title: str = "")
         )
         extent_m = _draw_cell(ax, asset)
         fig.text(
-            (col + 0.5) * cell_w, top - 0.02 * cell_h, _cell_title(asset, extent_m),
-            ha="center", va="top", fontsize=8,
+            (col + 0.5) * cell_w,
+            top - 0.02 * cell_h,
+            _cell_title(asset, extent_m),
+            ha="center",
+            va="top",
+            fontsize=8,
         )
     out_png = Path(out_png)
     out_png.parent.mkdir(parents=True, exist_ok=True)
@@ -661,11 +671,14 @@ def record_object_set(assets: Sequence[ObjectAsset], out_rrd: Path) -> Path:
                     ),
                     static=True,
                 )
+            caption = (
+                f"{asset.name}: {_hull_count_text(len(asset.hulls))}, {_mass_text(asset.mass_kg)}"
+            )
             rec.log(
                 f"{base}/label",
                 rr.Points3D(
                     [[pitch / 2, -pitch / 2, 0.0]],
-                    labels=[f"{asset.name}: {_hull_count_text(len(asset.hulls))}, {_mass_text(asset.mass_kg)}"],
+                    labels=[caption],
                     radii=radius / 50,
                 ),
                 static=True,

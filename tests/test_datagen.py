@@ -279,3 +279,32 @@ def test_killed_run_resumes_byte_identical(tmp_path):
     assert lock["status"] == "complete" and lock["attempts"] == 2
     uninterrupted, _ = _config(tmp_path / "whole", scenes=10)
     assert _dataset_files(resumed) == _dataset_files(_run_dir(uninterrupted))
+
+
+def test_optional_rgb_is_written_with_the_scene(worker, tmp_path):
+    cfg = tiny_datagen_config(image_size=256, write_rgb=True)
+    record, frame = worker.make_scene(1)
+    frame_rgb = worker.renderer.capture(worker.data, rgb=True)
+    assert frame_rgb.rgb.shape == (256, 256, 3) and frame_rgb.rgb.dtype == np.uint8
+    # Objects have flat type colours that differ from the grey table.
+    labelled = frame_rgb.instance_ids > 0
+    assert np.abs(frame_rgb.rgb[labelled].astype(int) - frame_rgb.rgb[~labelled].mean(0)).max() > 30
+    dataset = tmp_path / "dataset"
+    for sub in ("depth", "scenes", "rgb"):
+        (dataset / sub).mkdir(parents=True)
+    anns = coco.annotate_instances(frame.instance_ids, {o["instance_id"]: o["name"] for o in record.objects})
+    image, _ = writer.write_scene(dataset, record, frame_rgb, anns, cfg)
+    stored = cv2.imread(str(dataset / image["rgb_file"]), cv2.IMREAD_COLOR)
+    np.testing.assert_array_equal(stored[..., ::-1], frame_rgb.rgb)
+
+
+@pytest.mark.parametrize("body", ["arch_0", "cylinder_tall_0", "triangle_prism_0"])
+def test_unoccluded_silhouette_matches_a_render_of_the_object_alone(worker, body):
+    from datagen.generate import silhouette_area
+
+    quat = [0.8, 0.3, -0.4, 0.33]
+    obj = {"body": body, "instance_id": 1, "position_m": [0.05, 0.02, 0.04], "quaternion_wxyz": quat}
+    frame = worker.pose_scene([obj])
+    index = _instance_of(worker, body.rsplit("_", 1)[0])
+    rendered = np.count_nonzero(frame.instance_ids == 1)
+    assert silhouette_area(worker.scene, worker.data, index) == pytest.approx(rendered, rel=0.03)
