@@ -34,10 +34,16 @@ def run_objects(ctx) -> None:
 _WORKER = None  # one HeapWorker per pool process
 
 
-def _init_worker(objects_dir: str, cfg, seed: int) -> None:
+def _init_worker(objects_dir: str, cfg, seed: int, in_pool: bool = True) -> None:
     global _WORKER
+    import signal
+
     from datagen.generate import HeapWorker
 
+    if in_pool:
+        # Ctrl-C is the parent's to handle: it stops the pool; a worker dying mid-task of a
+        # KeyboardInterrupt would just be replaced by a fresh one.
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
     _WORKER = HeapWorker.from_objects_run(Path(objects_dir), cfg, seed)
 
 
@@ -114,7 +120,7 @@ def run_datagen(ctx) -> None:
     jobs = [(shard, str(ctx.run_dir)) for shard in todo]
     try:
         if n_workers == 1:
-            _init_worker(str(objects_dir), cfg, seed)
+            _init_worker(str(objects_dir), cfg, seed, in_pool=False)
             try:
                 for job in jobs:
                     _, n, times = _run_shard(job)
