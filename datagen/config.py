@@ -77,7 +77,7 @@ class DatagenConfig:
     settle_max_steps: int = _help(600, "most physics steps spent settling after each drop")
     final_settle_max_steps: int = _help(1500, "most physics steps of the final settle")
     max_penetration_m: float = _help(
-        0.005, "a scene whose deepest contact penetration exceeds this is rejected"
+        0.001, "a scene whose deepest contact penetration exceeds this is rejected (1 mm)"
     )
     max_scene_attempts: int = _help(
         8, "attempts (fresh derived seeds) before a scene is a hard error"
