@@ -67,6 +67,16 @@ def distinct_colour(index: int) -> tuple[int, int, int]:
     return (round(r * 255), round(g * 255), round(b * 255))
 
 
+def _visual_mesh(asset: ObjectAsset, colour) -> rr.Mesh3D:
+    """An object's visual mesh as a rerun Mesh3D with smooth normals."""
+    return rr.Mesh3D(
+        vertex_positions=asset.visual_vertices.astype(np.float32),
+        triangle_indices=asset.visual_faces,
+        vertex_normals=_normals(asset.visual_vertices, asset.visual_faces),
+        albedo_factor=colour,
+    )
+
+
 def _normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """Vertex normals, so that rerun shades the meshes instead of drawing flat silhouettes."""
     return np.asarray(trimesh.Trimesh(vertices, faces, process=False).vertex_normals, np.float32)
@@ -435,12 +445,7 @@ def _log_objects(rec: rr.RecordingStream, scene: SceneData, assets: dict[str, Ob
             rr.Transform3D(
                 translation=obj["position_m"], quaternion=rr.Quaternion(xyzw=[x, y, z, w])
             ),
-            rr.Mesh3D(
-                vertex_positions=asset.visual_vertices.astype(np.float32),
-                triangle_indices=asset.visual_faces,
-                vertex_normals=_normals(asset.visual_vertices, asset.visual_faces),
-                albedo_factor=colour,
-            ),
+            _visual_mesh(asset, colour),
             static=True,
         )
     if assets and as_points:
@@ -651,12 +656,7 @@ def record_object_set(assets: Sequence[ObjectAsset], out_rrd: Path) -> Path:
             )
             rec.log(
                 f"{base}/visual",
-                rr.Mesh3D(
-                    vertex_positions=asset.visual_vertices.astype(np.float32),
-                    triangle_indices=asset.visual_faces,
-                    vertex_normals=_normals(asset.visual_vertices, asset.visual_faces),
-                    albedo_factor=VISUAL_COLOUR_RGB,
-                ),
+                _visual_mesh(asset, VISUAL_COLOUR_RGB),
                 static=True,
             )
             rec.log(f"{base}/hulls", rr.Transform3D(translation=[pitch, 0.0, 0.0]), static=True)
