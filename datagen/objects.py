@@ -23,6 +23,7 @@ import numpy as np
 import trimesh
 
 from datagen import shapes
+from datagen.coco import write_json_atomic
 from datagen.errors import MeshError, ObjectSetError
 
 log = logging.getLogger("datagen.objects")
@@ -292,8 +293,6 @@ def import_folder(
             "imported_from": str(source_dir.resolve()),
             "objects": [asdict(s) for s in specs],
         }
-        from datagen.coco import write_json_atomic
-
         write_json_atomic(set_dir / MANIFEST, manifest)
         report.manifest_path = set_dir / MANIFEST
     return report
@@ -574,8 +573,6 @@ def decompose_set(
             "decompose_seconds": round(sum(e["decompose_seconds"] for e in entries), 3),
         },
     }
-    from datagen.coco import write_json_atomic
-
     write_json_atomic(Path(out_dir) / "objects.json", index)
     return index
 
