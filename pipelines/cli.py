@@ -24,8 +24,9 @@ EXIT_INTERRUPTED = 130
 
 def _expected_errors() -> tuple[type[BaseException], ...]:
     from datagen.errors import DatagenError
+    from maskrg.errors import MaskRGError
 
-    return (PipelineError, DatagenError)
+    return (PipelineError, DatagenError, MaskRGError)
 
 
 def _add_config_args(parser: argparse.ArgumentParser) -> None:
@@ -159,6 +160,31 @@ def _cmd_view(args: argparse.Namespace) -> int:
     return 0
 
 
+def default_eval_dir(checkpoint: Path, dataset: Path) -> Path:
+    """data/eval/<training run>-<best|last>_on_<datagen run>, from the run folders' names."""
+
+    def run_name(path: Path, depth: int) -> str:
+        parents = path.resolve().parents
+        return parents[depth].name if len(parents) > depth else path.stem
+
+    return (
+        Path("data/eval") / f"{run_name(checkpoint, 1)}-{checkpoint.stem}_on_{run_name(dataset, 0)}"
+    )
+
+
+def _cmd_eval_maskrg(args: argparse.Namespace) -> int:
+    from maskrg.evaluate import evaluate_checkpoint
+    from maskrg.stage import log_summary
+
+    cfg = _load(args).maskrg_eval
+    checkpoint, dataset = Path(args.checkpoint), Path(args.dataset)
+    out = Path(args.out) if args.out else default_eval_dir(checkpoint, dataset)
+    out.mkdir(parents=True, exist_ok=True)
+    metrics = evaluate_checkpoint(checkpoint, dataset, out, cfg, logging.getLogger("eval-maskrg"))
+    log_summary(logging.getLogger("eval-maskrg"), metrics, out)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="pipelines",
@@ -218,6 +244,23 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _add_config_args(q)
     p.set_defaults(func=_cmd_objects)
+
+    p = sub.add_parser(
+        "eval-maskrg",
+        help="COCO evaluation report of any Mask-RG checkpoint on any dataset",
+        description="Evaluate CHECKPOINT on a dataset's split (maskrg_eval.split, default test): "
+        "report.md, metrics.json, plots and overlays. Settings come from [maskrg_eval] "
+        "(--set maskrg_eval.split=val, --set maskrg_eval.max_images=100, ...).",
+    )
+    p.add_argument("--checkpoint", required=True, help="a train-maskrg checkpoint (.pt)")
+    p.add_argument("--dataset", required=True, help="dataset folder (holds dataset.json)")
+    p.add_argument(
+        "--out",
+        default=None,
+        help="report folder (default data/eval/<training run>-<checkpoint>_on_<datagen run>)",
+    )
+    _add_config_args(p)
+    p.set_defaults(func=_cmd_eval_maskrg)
 
     p = sub.add_parser("validate", help="check a dataset: COCO rules, RLEs, files, split counts")
     p.add_argument("dataset", help="dataset folder (holds dataset.json)")

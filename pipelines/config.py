@@ -22,6 +22,7 @@ from typing import Any
 import tomli_w
 
 from datagen.config import DatagenConfig, ObjectsConfig
+from maskrg.config import MaskRGConfig, MaskRGEvalConfig
 from pipelines.errors import ConfigError
 
 PRESET_DIR = Path(__file__).parent / "presets"
@@ -39,6 +40,8 @@ class Config:
     cache_root: str = field(default="data/cache", metadata={"help": "content-addressed caches"})
     objects: ObjectsConfig = field(default_factory=ObjectsConfig)
     datagen: DatagenConfig = field(default_factory=DatagenConfig)
+    maskrg: MaskRGConfig = field(default_factory=MaskRGConfig)
+    maskrg_eval: MaskRGEvalConfig = field(default_factory=MaskRGEvalConfig)
 
 
 # --------------------------------------------------------------------------- conversion
@@ -287,21 +290,22 @@ def load_config(
 
 
 def to_toml(config: Any, keys: Iterable[str] | None = None) -> str:
-    """The config (or the named top-level keys of it) as commented TOML, loadable by `--config`."""
+    """The config (or the named top-level keys of it) as commented TOML, loadable by `--config`.
+    Nested sections (e.g. [maskrg.model]) follow their parent's keys."""
     fields = [f for f in dataclasses.fields(config) if keys is None or f.name in set(keys)]
-    scalars = [f for f in fields if not dataclasses.is_dataclass(getattr(config, f.name))]
-    sections = [f for f in fields if dataclasses.is_dataclass(getattr(config, f.name))]
     lines: list[str] = []
 
-    def emit(obj: Any, fs: list[dataclasses.Field]) -> None:
-        for f in fs:
+    def emit(obj: Any, fs: list[dataclasses.Field], prefix: str) -> None:
+        scalars = [f for f in fs if not dataclasses.is_dataclass(getattr(obj, f.name))]
+        for f in scalars:
             if help_text := f.metadata.get("help"):
                 lines.append(f"# {help_text}")
             lines.append(tomli_w.dumps({f.name: to_plain(getattr(obj, f.name))}).strip())
+        for f in fs:
+            section = getattr(obj, f.name)
+            if dataclasses.is_dataclass(section):
+                lines.append(f"\n[{prefix}{f.name}]")
+                emit(section, list(dataclasses.fields(section)), f"{prefix}{f.name}.")
 
-    emit(config, scalars)
-    for f in sections:
-        section = getattr(config, f.name)
-        lines.append(f"\n[{f.name}]")
-        emit(section, list(dataclasses.fields(section)))
+    emit(config, fields, "")
     return "\n".join(lines).strip() + "\n"

@@ -43,11 +43,25 @@ STAGES = StageRegistry(
             name="train-maskrg",
             description="train the depth-only Mask R-CNN reward generator",
             upstream=("datagen",),
+            config_keys=("seed", "maskrg"),
+            # How fast it runs, not what it learns: a run resumes whatever their value.
+            unfingerprinted=(
+                "maskrg.loader_workers",
+                "maskrg.threads",
+                "maskrg.log_every_iters",
+                "maskrg.checkpoint_every_iters",
+            ),
+            code_packages=("maskrg",),
+            entry="maskrg.stage:run_train",
         ),
         Stage(
             name="eval-maskrg",
             description="COCO evaluation report of a trained Mask-RG",
             upstream=("train-maskrg", "datagen"),
+            config_keys=("maskrg_eval",),
+            unfingerprinted=("maskrg_eval.threads",),
+            code_packages=("maskrg",),
+            entry="maskrg.stage:run_eval",
         ),
         Stage(
             name="train-pushdqn",

@@ -45,3 +45,34 @@ def tiny_datagen_config(**changes) -> DatagenConfig:
     )
     base.update(changes)
     return DatagenConfig(**base)
+
+
+def maskrg_dataset_overrides(root: Path) -> list[str]:
+    """A pipeline config for a small blocks dataset Mask-RG tests train on: 16 scenes of 128^2
+    with 5-8 blocks, split 8 / 4 / 4."""
+    return [
+        f"run_root={root / 'runs'}",
+        f"cache_root={root / 'cache'}",
+        "objects.set=blocks",
+        "datagen.objects=blocks",
+        "datagen.scenes=16",
+        "datagen.image_size=128",
+        "datagen.min_objects=5",
+        "datagen.max_objects=8",
+        "datagen.shard_size=8",
+        "datagen.workers=1",
+        "datagen.split_fractions=[0.5, 0.25, 0.25]",
+    ]
+
+
+@pytest.fixture(scope="session")
+def maskrg_dataset(tmp_path_factory) -> Path:
+    """The `dataset` folder of a completed small datagen run (see maskrg_dataset_overrides)."""
+    from pipelines import config as config_mod
+    from pipelines import runner
+    from pipelines.stages import STAGES
+
+    root = tmp_path_factory.mktemp("maskrg_data")
+    cfg = config_mod.load_config("smoke", overrides=maskrg_dataset_overrides(root))
+    plan = runner.run_stage(STAGES, cfg, "datagen", echo=lambda _: None)
+    return plan[-1].run_dir / "dataset"

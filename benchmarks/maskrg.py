@@ -1,0 +1,214 @@
+"""Mask-RG speed and quality: train images/s and inference ms/image per backbone, image size and
+precision; data-loader throughput; the quality of a trained run.
+
+    .venv/bin/python benchmarks/maskrg.py --dataset DIR [--backbones ...] [--sizes 256 512 1024]
+        [--precisions fp32 bf16] [--train-iters 3] [--checkpoint CKPT] [--eval-dir DIR]
+        [--out benchmarks/results/maskrg.json]
+
+Training speed is timed on real batches of the dataset (batch 2 unless --batch), resized by the
+model's transform to each size, after warm-up iterations. Untrained models are timed in the
+worst case for inference (score threshold 0: 100 detections through the mask head and pasted);
+a trained --checkpoint is also timed at the scorer's confidence threshold (0.8), where most of
+the work is skipped. Nothing is asserted; the figures go into the README.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import torch
+
+from maskrg.checkpoint import load_model
+from maskrg.config import MaskRGConfig, ModelConfig
+from maskrg.data import Augment, DepthCocoDataset, EpochBatches, Preprocessing, collate
+from maskrg.inference import prepare_for_inference, timed_predict
+from maskrg.model import autocast, build_model, set_score_threshold
+
+
+def _machine() -> dict:
+    return {
+        "cpus": os.cpu_count(),
+        "torch_threads": torch.get_num_threads(),
+        "processor": platform.processor() or platform.machine(),
+        "python": platform.python_version(),
+        "torch": torch.__version__,
+        "cuda": torch.cuda.is_available(),
+        "bf16_cpu": bool(torch.ops.mkldnn._is_mkldnn_bf16_supported()),
+    }
+
+
+def time_training(
+    model_cfg: ModelConfig,
+    dataset: DepthCocoDataset,
+    size: int,
+    precision: str,
+    batch: int,
+    iters: int,
+    warmup: int,
+) -> dict:
+    torch.manual_seed(0)
+    model = build_model(replace(model_cfg, image_size=size), dataset.images[0]["height"])
+    model.train()
+    optimizer = torch.optim.SGD(model.parameters(), lr=1e-3, momentum=0.9)
+    device = torch.device("cpu")
+    times = []
+    for it in range(warmup + iters):
+        images, targets = collate([dataset[(it * batch + k) % len(dataset)] for k in range(batch)])
+        start = time.perf_counter()
+        with autocast(device, precision):
+            losses = model(images, targets)
+        loss = sum(v.float() for v in losses.values())
+        optimizer.zero_grad()
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), 10.0)
+        optimizer.step()
+        if it >= warmup:
+            times.append(time.perf_counter() - start)
+    s_per_iter = statistics.median(times)
+    return {"s_per_iter": s_per_iter, "images_per_s": batch / s_per_iter, "iters": iters}
+
+
+def time_inference(model, dataset: DepthCocoDataset, precision: str, images: int) -> dict:
+    device = torch.device("cpu")
+    prepare_for_inference(model, device)
+    times, counts = [], []
+    for i in range(images + 1):
+        pred, ms = timed_predict(model, dataset[i % len(dataset)][0], device, precision)
+        if i:  # the first call is a warm-up
+            times.append(ms)
+            counts.append(len(pred))
+    return {
+        "ms_mean": statistics.mean(times),
+        "ms_median": statistics.median(times),
+        "ms_max": max(times),
+        "detections_mean": statistics.mean(counts),
+        "images": images,
+    }
+
+
+def loader_throughput(dataset: DepthCocoDataset, workers: int, batches: int, batch: int) -> dict:
+    sampler = EpochBatches(len(dataset), batch, seed=0, epochs=100)
+    loader = torch.utils.data.DataLoader(
+        dataset, batch_sampler=sampler, collate_fn=collate, num_workers=workers
+    )
+    it = iter(loader)
+    next(it)  # worker start-up is not throughput
+    start = time.perf_counter()
+    for _ in range(batches):
+        next(it)
+    seconds = time.perf_counter() - start
+    return {"workers": workers, "images_per_s": batches * batch / seconds}
+
+
+def trained_quality(eval_dir: Path) -> dict | None:
+    path = eval_dir / "metrics.json"
+    if not path.is_file():
+        return None
+    m = json.loads(path.read_text())
+    return {
+        "eval_dir": str(eval_dir),
+        "split": m["split"],
+        "n_images": m["n_images"],
+        "segm": m["coco"]["segm"]["pycocotools"],
+        "bbox": m["coco"]["bbox"]["pycocotools"],
+        "recall_overall": m["recall"]["overall"],
+        "inference_ms": m["inference_ms"],
+        "checkpoint": m.get("checkpoint_meta"),
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--dataset", required=True, type=Path, help="dataset folder")
+    parser.add_argument(
+        "--backbones", nargs="+", default=["resnet18_fpn", "mobilenet_v3_fpn", "resnet50_fpn"]
+    )
+    parser.add_argument("--sizes", nargs="+", type=int, default=[256, 512, 1024])
+    parser.add_argument("--precisions", nargs="+", default=["fp32", "bf16"])
+    parser.add_argument("--batch", type=int, default=2)
+    parser.add_argument("--train-iters", type=int, default=3)
+    parser.add_argument("--warmup-iters", type=int, default=2)
+    parser.add_argument("--infer-images", type=int, default=4)
+    parser.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="ModelConfig field for every model, e.g. box_batch_size_per_image=128",
+    )
+    parser.add_argument(
+        "--checkpoint", type=Path, default=None, help="a trained checkpoint to time"
+    )
+    parser.add_argument("--eval-dir", type=Path, default=None, help="an eval-maskrg report folder")
+    parser.add_argument("--loader-workers", nargs="*", type=int, default=[0, 1, 2])
+    parser.add_argument("--out", type=Path, default=None, help="also write the JSON here")
+    args = parser.parse_args()
+
+    overrides = {}
+    for item in args.set:
+        key, _, value = item.partition("=")
+        overrides[key] = json.loads(value)
+    base = replace(MaskRGConfig().model, **overrides)
+    prep = Preprocessing(MaskRGConfig.depth_near_m, MaskRGConfig.depth_far_m)
+    train_set = DepthCocoDataset(args.dataset, "train", prep, Augment(), seed=0, max_images=64)
+    val_set = DepthCocoDataset(args.dataset, "val", prep, max_images=16)
+
+    report: dict = {
+        "machine": _machine(),
+        "dataset": str(args.dataset),
+        "model_overrides": overrides,
+        "batch": args.batch,
+        "speed": [],
+    }
+    for backbone in args.backbones:
+        for size in args.sizes:
+            for precision in args.precisions:
+                cfg = replace(base, backbone=backbone)
+                row = {"backbone": backbone, "size": size, "precision": precision}
+                row["train"] = time_training(
+                    cfg, train_set, size, precision, args.batch, args.train_iters, args.warmup_iters
+                )
+                model = build_model(
+                    replace(cfg, image_size=size, score_threshold=0.0), val_set.images[0]["height"]
+                )
+                row["inference_worst_case"] = time_inference(
+                    model, val_set, precision, args.infer_images
+                )
+                report["speed"].append(row)
+                print(json.dumps(row), flush=True)
+    report["loader"] = [
+        loader_throughput(train_set, w, 10, args.batch) for w in args.loader_workers
+    ]
+    if args.checkpoint:
+        model, ckpt_prep, meta = load_model(args.checkpoint)
+        ckpt_set = DepthCocoDataset(args.dataset, "val", ckpt_prep, max_images=16)
+        rows = {}
+        for threshold in (0.05, 0.8):
+            for precision in args.precisions:
+                set_score_threshold(model, threshold)
+                rows[f"score>{threshold} {precision}"] = time_inference(
+                    model, ckpt_set, precision, args.infer_images * 2
+                )
+        report["trained_inference"] = {
+            "checkpoint": str(args.checkpoint),
+            "model_config": meta["model_config"],
+            "rows": rows,
+        }
+    if args.eval_dir:
+        report["quality"] = trained_quality(args.eval_dir)
+    text = json.dumps(report, indent=2)
+    print(text)
+    if args.out:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(text + "\n")
+
+
+if __name__ == "__main__":
+    main()

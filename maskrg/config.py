@@ -1,0 +1,168 @@
+"""Typed configs of the Mask-RG stages: the model, its training (`train-maskrg`) and its COCO
+evaluation (`eval-maskrg`).
+
+Defaults are the paper's recipe (R50-FPN, SGD lr 1e-4, momentum 0.9, weight decay 5e-5, batch 5,
+40 epochs, linear warm-up); the `cpu` and `smoke` presets override some of them. Each field's
+`help` metadata is its documentation (printed by `pipelines config train-maskrg`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+Backbone = Literal["resnet50_fpn", "resnet18_fpn", "mobilenet_v3_fpn"]
+Norm = Literal["batch", "group"]
+Precision = Literal["auto", "bf16", "fp32"]
+
+
+def _help(default, text: str):
+    return field(default=default, metadata={"help": text})
+
+
+def _factory(factory, text: str):
+    return field(default_factory=factory, metadata={"help": text})
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """The category-agnostic Mask R-CNN (torchvision), built with weights=None: nothing is
+    downloaded, everything trains from scratch."""
+
+    backbone: Backbone = _help(
+        "resnet50_fpn", "resnet50_fpn (the paper), resnet18_fpn, mobilenet_v3_fpn"
+    )
+    norm: Norm = _help(
+        "batch",
+        "backbone normalisation: batch or group (FrozenBatchNorm is the identity from scratch)",
+    )
+    image_size: int = _help(
+        0, "side the network sees (images are resized to it); 0: the dataset's native size"
+    )
+    anchor_sizes: tuple[int, ...] = _help(
+        (16, 32, 64, 128, 256), "anchor side in pixels per FPN level (at the network's image size)"
+    )
+    anchor_aspect_ratios: tuple[float, ...] = _help((0.5, 1.0, 2.0), "anchor aspect ratios")
+    rpn_pre_nms_top_n_train: int = _help(2000, "RPN proposals per level before NMS (training)")
+    rpn_post_nms_top_n_train: int = _help(2000, "RPN proposals kept after NMS (training)")
+    rpn_pre_nms_top_n_test: int = _help(1000, "RPN proposals per level before NMS (inference)")
+    rpn_post_nms_top_n_test: int = _help(1000, "RPN proposals kept after NMS (inference)")
+    rpn_batch_size_per_image: int = _help(256, "anchors sampled per image for the RPN loss")
+    box_batch_size_per_image: int = _help(
+        512,
+        "ROIs sampled per image for the box/mask heads (the mask head's CPU cost grows with it)",
+    )
+    box_positive_fraction: float = _help(0.25, "positive fraction of the sampled ROIs")
+    detections_per_image: int = _help(100, "most detections per image (COCO's maxDets is 100)")
+    score_threshold: float = _help(0.05, "detections below this confidence are dropped")
+    mask_head_layers: int = _help(4, "3x3 conv layers of the mask head (torchvision: 4)")
+
+    def __post_init__(self) -> None:
+        if self.image_size != 0 and not 64 <= self.image_size <= 4096:
+            raise ValueError(
+                f"image_size must be 0 (native) or in [64, 4096], got {self.image_size}"
+            )
+        if self.detections_per_image < 100:
+            raise ValueError(
+                f"detections_per_image must be >= 100 (COCO evaluates 100), got {self.detections_per_image}"
+            )
+        if not 0.0 <= self.score_threshold < 1.0:
+            raise ValueError(f"score_threshold must be in [0, 1), got {self.score_threshold}")
+        if not self.anchor_sizes or min(self.anchor_sizes) < 2:
+            raise ValueError(f"anchor_sizes must be positive pixel sizes, got {self.anchor_sizes}")
+        if self.box_batch_size_per_image < 8 or self.rpn_batch_size_per_image < 8:
+            raise ValueError("box_batch_size_per_image and rpn_batch_size_per_image must be >= 8")
+        if not 1 <= self.mask_head_layers <= 8:
+            raise ValueError(f"mask_head_layers must be in [1, 8], got {self.mask_head_layers}")
+
+
+@dataclass(frozen=True)
+class MaskRGConfig:
+    """Training of the depth-only Mask R-CNN on the upstream datagen dataset."""
+
+    model: ModelConfig = _factory(ModelConfig, "the network")
+    epochs: int = _help(40, "passes over the training split")
+    batch_size: int = _help(5, "images per SGD step")
+    optimizer: Literal["sgd", "adamw"] = _help("sgd", "sgd (the paper) or adamw")
+    lr: float = _help(1e-4, "peak learning rate")
+    momentum: float = _help(0.9, "SGD momentum")
+    weight_decay: float = _help(5e-5, "weight decay")
+    warmup_iters: int = _help(500, "linear warm-up from lr/1000 to lr over this many iterations")
+    lr_schedule: Literal["constant", "cosine"] = _help(
+        "constant", "after warm-up: constant (the paper) or cosine decay to 0 at the last iteration"
+    )
+    grad_clip_norm: float = _help(10.0, "clip the gradient's global L2 norm (0: off)")
+    precision: Precision = _help(
+        "auto", "auto (bf16 autocast on CPU and CUDA where supported), bf16, or fp32"
+    )
+    depth_near_m: float = _help(
+        0.45, "depth mapped to 0 by the normalisation (closer is clipped); recorded in checkpoints"
+    )
+    depth_far_m: float = _help(
+        0.80, "depth mapped to 1 (farther, and missing returns, are clipped to 1)"
+    )
+    augment_flips: bool = _help(True, "random horizontal and vertical flips")
+    augment_rot90: bool = _help(True, "random 90-degree rotations (top view: any is valid)")
+    depth_noise_m: float = _help(0.0, "std of Gaussian depth noise added in training (0: none)")
+    max_train_images: int = _help(0, "use only the first N training images (0: all)")
+    val_max_images: int = _help(0, "validate on the first N validation images (0: all)")
+    val_every_epochs: int = _help(1, "validation AP every N epochs (and after the last)")
+    checkpoint_every_iters: int = _help(
+        500, "save last.pt every N iterations (and at every epoch end); resume starts there"
+    )
+    log_every_iters: int = _help(20, "progress line (loss, images/s, ETA) every N iterations")
+    loader_workers: int = _help(1, "data-loading processes (0: load in the training process)")
+    threads: int = _help(0, "torch intra-op threads (0: one per CPU core)")
+    device: str = _help("auto", "auto (cuda when available, else cpu), cpu, or cuda[:N]")
+
+    def __post_init__(self) -> None:
+        if self.epochs < 1 or self.batch_size < 1:
+            raise ValueError("epochs and batch_size must be >= 1")
+        if self.lr <= 0 or self.weight_decay < 0 or not 0 <= self.momentum < 1:
+            raise ValueError("need lr > 0, weight_decay >= 0 and momentum in [0, 1)")
+        if self.warmup_iters < 0 or self.grad_clip_norm < 0 or self.depth_noise_m < 0:
+            raise ValueError("warmup_iters, grad_clip_norm and depth_noise_m must be >= 0")
+        if not 0 < self.depth_near_m < self.depth_far_m:
+            raise ValueError(
+                f"need 0 < depth_near_m < depth_far_m, got {self.depth_near_m} and {self.depth_far_m}"
+            )
+        if self.checkpoint_every_iters < 1 or self.log_every_iters < 1 or self.val_every_epochs < 1:
+            raise ValueError(
+                "checkpoint_every_iters, log_every_iters and val_every_epochs must be >= 1"
+            )
+        if self.loader_workers < 0 or self.threads < 0 or self.max_train_images < 0:
+            raise ValueError("loader_workers, threads and max_train_images must be >= 0")
+
+
+@dataclass(frozen=True)
+class MaskRGEvalConfig:
+    """COCO evaluation report of a trained Mask-RG."""
+
+    split: Literal["train", "val", "test"] = _help("test", "dataset split evaluated")
+    max_images: int = _help(0, "evaluate only the first N images of the split (0: all)")
+    checkpoint: Literal["best", "last"] = _help(
+        "best", "which checkpoint of the train-maskrg run: best (validation AP) or last"
+    )
+    score_threshold: float = _help(
+        0.05, "keep detections above this confidence (COCO practice: low, AP integrates over it)"
+    )
+    recall_ious: tuple[float, ...] = _help(
+        (0.5, 0.75, 0.85), "IoU thresholds of the recall tables (0.85: the benchmark's mAR@.85)"
+    )
+    recall_confidence: float = _help(
+        0.0, "only detections above this confidence count for the recall tables (0: COCO-style)"
+    )
+    overlays: int = _help(3, "best and worst scenes drawn as overlays (each)")
+    precision: Precision = _help(
+        "auto", "inference precision: auto (bf16 where faster), bf16, fp32"
+    )
+    threads: int = _help(0, "torch intra-op threads (0: one per CPU core)")
+    device: str = _help("auto", "auto (cuda when available, else cpu), cpu, or cuda[:N]")
+
+    def __post_init__(self) -> None:
+        if self.max_images < 0 or self.overlays < 0 or self.threads < 0:
+            raise ValueError("max_images, overlays and threads must be >= 0")
+        if not self.recall_ious or not all(0.0 < t < 1.0 for t in self.recall_ious):
+            raise ValueError(f"recall_ious must be IoUs in (0, 1), got {self.recall_ious}")
+        if not 0.0 <= self.score_threshold < 1.0 or not 0.0 <= self.recall_confidence < 1.0:
+            raise ValueError("score_threshold and recall_confidence must be in [0, 1)")

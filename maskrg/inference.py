@@ -1,0 +1,98 @@
+"""Running a Mask-RG model: predictions as numpy arrays and as COCO result entries."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from pycocotools import mask as mask_utils
+
+from maskrg.model import autocast
+
+MASK_PROBABILITY_THRESHOLD = 0.5  # a pixel belongs to a detection when its mask probability > 0.5
+
+
+@dataclass
+class Prediction:
+    """One image's detections, sorted by decreasing score."""
+
+    scores: np.ndarray  # (N,) float32
+    boxes: np.ndarray  # (N, 4) XYXY float32, in input pixels
+    masks: np.ndarray  # (N, H, W) bool, binarised at probability 0.5
+
+    def __len__(self) -> int:
+        return len(self.scores)
+
+    def rles(self) -> list[dict]:
+        if not len(self):
+            return []
+        rles = mask_utils.encode(
+            np.asfortranarray(np.transpose(self.masks, (1, 2, 0)).astype(np.uint8))
+        )
+        for rle in rles:
+            rle["counts"] = rle["counts"].decode("ascii")
+        return rles
+
+
+def prepare_for_inference(model: torch.nn.Module, device: torch.device) -> torch.nn.Module:
+    """Eval mode on `device`; channels_last on CPU (the fastest layout for bf16 convolutions)."""
+    model.eval().to(device)
+    if device.type == "cpu":
+        model.to(memory_format=torch.channels_last)
+    return model
+
+
+@torch.inference_mode()
+def predict(
+    model: torch.nn.Module,
+    images: list[torch.Tensor],
+    device: torch.device,
+    precision: str,
+) -> list[Prediction]:
+    """Detections for a list of preprocessed images (C x H x W); the model must be in eval mode."""
+    with autocast(device, precision):
+        outputs = model([im.to(device) for im in images])
+    preds = []
+    for out in outputs:
+        order = torch.argsort(out["scores"].float(), descending=True)
+        masks = out["masks"][order, 0].float() > MASK_PROBABILITY_THRESHOLD
+        preds.append(
+            Prediction(
+                scores=out["scores"][order].float().cpu().numpy(),
+                boxes=out["boxes"][order].float().cpu().numpy(),
+                masks=masks.cpu().numpy(),
+            )
+        )
+    return preds
+
+
+def timed_predict(
+    model: torch.nn.Module, image: torch.Tensor, device: torch.device, precision: str
+) -> tuple[Prediction, float]:
+    """One image's prediction and its wall time in milliseconds."""
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
+    start = time.perf_counter()
+    (pred,) = predict(model, [image], device, precision)
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
+    return pred, (time.perf_counter() - start) * 1000.0
+
+
+def coco_results(image_id: int, pred: Prediction) -> list[dict]:
+    """COCO result entries (segm and bbox in one: each tool reads the field it needs)."""
+    entries = []
+    for rle, box, score in zip(pred.rles(), pred.boxes, pred.scores, strict=True):
+        x1, y1, x2, y2 = (float(v) for v in box)
+        entries.append(
+            {
+                "image_id": int(image_id),
+                "category_id": 1,
+                "segmentation": rle,
+                "bbox": [x1, y1, x2 - x1, y2 - y1],
+                "score": float(score),
+            }
+        )
+    return entries

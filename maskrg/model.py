@@ -1,0 +1,142 @@
+"""The category-agnostic, depth-only Mask R-CNN (torchvision), built from scratch.
+
+Every backbone is built with weights=None: nothing is downloaded anywhere we run. From scratch,
+torchvision's FrozenBatchNorm2d would be the identity, so the backbone uses trainable BatchNorm
+or GroupNorm. All three backbones give the same five feature levels (strides 4, 8, 16, 32 and a
+max-pooled 64), so anchors and ROI pooling are configured the same way for each.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+from collections.abc import Callable, Iterator
+
+import torch
+from torch import nn
+from torchvision.models.detection import MaskRCNN
+from torchvision.models.detection.anchor_utils import AnchorGenerator
+from torchvision.models.detection.backbone_utils import mobilenet_backbone, resnet_fpn_backbone
+from torchvision.models.detection.mask_rcnn import MaskRCNNHeads
+from torchvision.ops import MultiScaleRoIAlign
+
+from maskrg.config import ModelConfig
+
+FEATURE_MAPS = ("0", "1", "2", "3")  # pooled by the ROI heads; "pool" only feeds the RPN
+N_LEVELS = 5
+NUM_CLASSES = 2  # background and "object"
+# MobileNetV3-Large stages 1, 2, 3 and 5 have strides 4, 8, 16 and 32 (stage 4 repeats 32).
+_MOBILENET_RETURNED_LAYERS = [1, 2, 3, 5]
+
+
+def norm_layer(kind: str) -> Callable[[int], nn.Module]:
+    if kind == "batch":
+        return nn.BatchNorm2d
+    if kind == "group":
+        # 32 groups where the width allows it (MobileNet has 16- and 24-channel layers).
+        return lambda channels: nn.GroupNorm(math.gcd(32, channels), channels)
+    raise ValueError(f"unknown norm '{kind}': use batch or group")
+
+
+def build_backbone(cfg: ModelConfig) -> nn.Module:
+    norm = norm_layer(cfg.norm)
+    if cfg.backbone in ("resnet50_fpn", "resnet18_fpn"):
+        name = cfg.backbone.removesuffix("_fpn")
+        return resnet_fpn_backbone(
+            backbone_name=name, weights=None, norm_layer=norm, trainable_layers=5
+        )
+    if cfg.backbone == "mobilenet_v3_fpn":
+        return mobilenet_backbone(
+            backbone_name="mobilenet_v3_large",
+            weights=None,
+            fpn=True,
+            norm_layer=norm,
+            trainable_layers=6,
+            returned_layers=_MOBILENET_RETURNED_LAYERS,
+        )
+    raise ValueError(f"unknown backbone '{cfg.backbone}'")
+
+
+def build_model(cfg: ModelConfig, native_size: int) -> MaskRCNN:
+    """A Mask R-CNN for `cfg` whose transform resizes images to cfg.image_size (0: keep the
+    dataset's `native_size`; torchvision's default would upscale everything to 800)."""
+    if len(cfg.anchor_sizes) != N_LEVELS:
+        raise ValueError(
+            f"anchor_sizes needs one size per feature level ({N_LEVELS}), got {cfg.anchor_sizes}"
+        )
+    size = cfg.image_size or native_size
+    anchors = AnchorGenerator(
+        sizes=tuple((s,) for s in cfg.anchor_sizes),
+        aspect_ratios=(tuple(cfg.anchor_aspect_ratios),) * N_LEVELS,
+    )
+    backbone = build_backbone(cfg)
+    return MaskRCNN(
+        backbone,
+        num_classes=NUM_CLASSES,
+        # Preprocessing normalises the depth already; the transform only resizes and batches.
+        min_size=size,
+        max_size=size,
+        image_mean=[0.0, 0.0, 0.0],
+        image_std=[1.0, 1.0, 1.0],
+        rpn_anchor_generator=anchors,
+        rpn_pre_nms_top_n_train=cfg.rpn_pre_nms_top_n_train,
+        rpn_post_nms_top_n_train=cfg.rpn_post_nms_top_n_train,
+        rpn_pre_nms_top_n_test=cfg.rpn_pre_nms_top_n_test,
+        rpn_post_nms_top_n_test=cfg.rpn_post_nms_top_n_test,
+        rpn_batch_size_per_image=cfg.rpn_batch_size_per_image,
+        box_roi_pool=MultiScaleRoIAlign(list(FEATURE_MAPS), output_size=7, sampling_ratio=2),
+        mask_roi_pool=MultiScaleRoIAlign(list(FEATURE_MAPS), output_size=14, sampling_ratio=2),
+        mask_head=MaskRCNNHeads(backbone.out_channels, [256] * cfg.mask_head_layers, 1),
+        box_batch_size_per_image=cfg.box_batch_size_per_image,
+        box_positive_fraction=cfg.box_positive_fraction,
+        box_detections_per_img=cfg.detections_per_image,
+        box_score_thresh=cfg.score_threshold,
+    )
+
+
+def set_score_threshold(model: MaskRCNN, threshold: float) -> None:
+    """Drop detections below `threshold` before the mask head runs (the scorer's speed-up)."""
+    model.roi_heads.score_thresh = float(threshold)
+
+
+def count_parameters(model: nn.Module) -> int:
+    return sum(p.numel() for p in model.parameters())
+
+
+# --------------------------------------------------------------------------- devices, precision
+
+
+def resolve_device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    device = torch.device(name)
+    if device.type == "cuda" and not torch.cuda.is_available():
+        raise ValueError(
+            f"device '{name}' asked for, but no CUDA device is available; use cpu or auto"
+        )
+    return device
+
+
+def resolve_precision(precision: str, device: torch.device) -> str:
+    """'bf16' or 'fp32'. auto picks bf16 where the hardware runs it natively: on CPU bf16
+    autocast (AMX / AVX-512-BF16) was ~2.5x faster for Mask R-CNN training on our machines."""
+    if precision in ("bf16", "fp32"):
+        return precision
+    if device.type == "cuda":
+        return "bf16" if torch.cuda.is_bf16_supported() else "fp32"
+    return "bf16" if torch.ops.mkldnn._is_mkldnn_bf16_supported() else "fp32"
+
+
+@contextlib.contextmanager
+def autocast(device: torch.device, precision: str) -> Iterator[None]:
+    if precision == "bf16":
+        with torch.autocast(device_type=device.type, dtype=torch.bfloat16):
+            yield
+    else:
+        yield
+
+
+def set_threads(threads: int) -> None:
+    import os
+
+    torch.set_num_threads(threads or os.cpu_count() or 1)

@@ -1,0 +1,303 @@
+"""Training Mask-RG from scratch: one loop, top to bottom, resumable at any checkpoint.
+
+A run folder holds
+    checkpoints/last.pt   every `checkpoint_every_iters` iterations and at every epoch end
+    checkpoints/best.pt   the checkpoint with the best validation segm AP so far
+    train_log.jsonl       one line per iteration: losses, lr, images/s
+    val_log.jsonl         one line per validation: the 12 COCO segm and bbox stats
+    curves.png            loss and validation AP curves (redrawn after each validation)
+
+Resume: the last checkpoint restores model, optimizer, scheduler, iteration and the torch RNG
+(the ROI samplers draw from it); the data order and augmentations depend only on (seed, epoch,
+index), and the logs are cut back to the checkpoint's iteration. So a killed run, resumed,
+continues with exactly the losses an uninterrupted run would have had.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import os
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import torch
+
+from maskrg import cocoeval
+from maskrg.checkpoint import load_checkpoint, model_meta, save_checkpoint
+from maskrg.config import MaskRGConfig
+from maskrg.data import Augment, DepthCocoDataset, EpochBatches, Preprocessing, collate
+from maskrg.errors import TrainingError
+from maskrg.inference import coco_results, predict
+from maskrg.model import autocast, build_model, resolve_device, resolve_precision, set_threads
+from maskrg.plots import plot_training_curves
+
+CHECKPOINT_DIR = "checkpoints"
+TRAIN_LOG = "train_log.jsonl"
+VAL_LOG = "val_log.jsonl"
+VAL_BACKEND: cocoeval.Backend = "faster-coco-eval"  # identical AP to pycocotools, ~7x faster
+VAL_BATCH = 2
+
+
+@dataclass(frozen=True)
+class TrainResult:
+    iterations: int
+    best_segm_ap: float
+    best_iteration: int
+    last_checkpoint: Path
+    best_checkpoint: Path
+
+
+def lr_factor(iteration: int, cfg: MaskRGConfig, total_iters: int) -> float:
+    """The learning-rate multiplier at `iteration` (0-based): linear warm-up from 1/1000, then
+    constant or cosine decay."""
+    if iteration < cfg.warmup_iters:
+        alpha = iteration / cfg.warmup_iters
+        return 1e-3 * (1 - alpha) + alpha
+    if cfg.lr_schedule == "cosine":
+        span = max(1, total_iters - cfg.warmup_iters)
+        return 0.5 * (1 + math.cos(math.pi * min(1.0, (iteration - cfg.warmup_iters) / span)))
+    return 1.0
+
+
+def make_optimizer(model: torch.nn.Module, cfg: MaskRGConfig) -> torch.optim.Optimizer:
+    params = [p for p in model.parameters() if p.requires_grad]
+    if cfg.optimizer == "adamw":
+        return torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
+    return torch.optim.SGD(params, lr=cfg.lr, momentum=cfg.momentum, weight_decay=cfg.weight_decay)
+
+
+def _worker_init(_: int) -> None:
+    # Loader workers decode PNGs and RLEs; one thread each leaves the cores to the training.
+    torch.set_num_threads(1)
+
+
+def _cut_log(path: Path, iteration: int) -> None:
+    """Drop log lines written after the checkpoint we resume from (they will be redone)."""
+    if not path.is_file():
+        return
+    kept = [
+        line
+        for line in path.read_text("utf-8").splitlines()
+        if line.strip() and json.loads(line)["iteration"] <= iteration
+    ]
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text("".join(line + "\n" for line in kept), "utf-8")
+    os.replace(tmp, path)
+
+
+def _append(path: Path, record: dict) -> None:
+    with path.open("a", encoding="utf-8") as f:
+        f.write(json.dumps(record) + "\n")
+
+
+def _check_finite(losses: dict[str, torch.Tensor], iteration: int, epoch: int) -> None:
+    values = {k: float(v.detach()) for k, v in losses.items()}
+    if not all(math.isfinite(v) for v in values.values()):
+        raise TrainingError(
+            f"non-finite loss at iteration {iteration} (epoch {epoch}): {values}. Lower "
+            "maskrg.lr, lengthen maskrg.warmup_iters or set maskrg.grad_clip_norm (e.g. 10). "
+            "The checkpoints written so far are kept; a changed config is a new run (new "
+            "fingerprint) that starts from scratch"
+        )
+
+
+def validate(
+    model: torch.nn.Module,
+    dataset: DepthCocoDataset,
+    device: torch.device,
+    precision: str,
+) -> dict[str, dict[str, float]]:
+    """COCO segm and bbox stats of the model on `dataset` (no augmentation)."""
+    was_training = model.training
+    model.eval()
+    results: list[dict] = []
+    for start in range(0, len(dataset), VAL_BATCH):
+        indices = range(start, min(start + VAL_BATCH, len(dataset)))
+        images = [dataset[i][0] for i in indices]
+        for i, pred in zip(indices, predict(model, images, device, precision), strict=True):
+            results.extend(coco_results(dataset.images[i]["id"], pred))
+    model.train(was_training)
+    gt = json.loads(dataset.annotation_file.read_text("utf-8"))
+    gt["images"] = dataset.images
+    return {
+        iou_type: cocoeval.evaluate(gt, results, iou_type, VAL_BACKEND).stats
+        for iou_type in ("segm", "bbox")
+    }
+
+
+def train(
+    dataset_dir: Path,
+    run_dir: Path,
+    cfg: MaskRGConfig,
+    seed: int,
+    log: logging.Logger,
+    progress: Callable[[int, int], None] = lambda done, total: None,
+    stop_after_iters: int = 0,
+) -> TrainResult:
+    """Train on the dataset folder's train split, validating on its val split; resume from
+    run_dir's last checkpoint when there is one. `stop_after_iters` > 0 returns early after that
+    iteration (tests use it to stand in for a kill)."""
+    run_dir = Path(run_dir)
+    ckpt_dir = run_dir / CHECKPOINT_DIR
+    ckpt_dir.mkdir(parents=True, exist_ok=True)
+    last_path, best_path = ckpt_dir / "last.pt", ckpt_dir / "best.pt"
+    device = resolve_device(cfg.device)
+    precision = resolve_precision(cfg.precision, device)
+    set_threads(cfg.threads)
+
+    prep = Preprocessing(cfg.depth_near_m, cfg.depth_far_m)
+    augment = Augment(cfg.augment_flips, cfg.augment_rot90, cfg.depth_noise_m)
+    train_set = DepthCocoDataset(dataset_dir, "train", prep, augment, seed, cfg.max_train_images)
+    val_set = DepthCocoDataset(dataset_dir, "val", prep, None, seed, cfg.val_max_images)
+    native_size = max(train_set.images[0]["height"], train_set.images[0]["width"])
+    sampler = EpochBatches(len(train_set), cfg.batch_size, seed, cfg.epochs)
+    per_epoch = sampler.batches_per_epoch
+    total_iters = cfg.epochs * per_epoch
+
+    torch.manual_seed(seed)  # the initial weights, and the ROI samplers' stream after them
+    model = build_model(cfg.model, native_size).to(device)
+    optimizer = make_optimizer(model, cfg)
+    scheduler = torch.optim.lr_scheduler.LambdaLR(
+        optimizer, lambda it: lr_factor(it, cfg, total_iters)
+    )
+    meta = model_meta(cfg.model, native_size, prep)
+    iteration, best = 0, {"metric": "segm AP", "value": -1.0, "iteration": 0}
+    if last_path.is_file():
+        state = load_checkpoint(last_path, map_location=device)
+        model.load_state_dict(state["model"])
+        optimizer.load_state_dict(state["optimizer"])
+        scheduler.load_state_dict(state["scheduler"])
+        iteration, best = state["iteration"], state["best"]
+        torch.set_rng_state(state["rng"]["torch"])
+        if device.type == "cuda" and state["rng"].get("cuda") is not None:
+            torch.cuda.set_rng_state(state["rng"]["cuda"], device)
+        log.info("resuming from %s at iteration %d/%d", last_path, iteration, total_iters)
+    for name in (TRAIN_LOG, VAL_LOG):
+        _cut_log(run_dir / name, iteration)
+    if iteration >= total_iters:
+        log.info("training already finished (%d iterations)", iteration)
+        return TrainResult(iteration, best["value"], best["iteration"], last_path, best_path)
+
+    def checkpoint(path: Path) -> None:
+        save_checkpoint(
+            path,
+            {
+                **meta,
+                "model": model.state_dict(),
+                "optimizer": optimizer.state_dict(),
+                "scheduler": scheduler.state_dict(),
+                "epoch": iteration // per_epoch,
+                "iteration": iteration,
+                "rng": {
+                    "torch": torch.get_rng_state(),
+                    "cuda": torch.cuda.get_rng_state(device) if device.type == "cuda" else None,
+                },
+                "best": best,
+                "config": asdict(cfg),
+                "dataset": {"name": train_set.name, "path": str(Path(dataset_dir).resolve())},
+            },
+        )
+
+    sampler.start_at(*divmod(iteration, per_epoch))
+    loader = torch.utils.data.DataLoader(
+        train_set,
+        batch_sampler=sampler,
+        collate_fn=collate,
+        num_workers=cfg.loader_workers,
+        worker_init_fn=_worker_init if cfg.loader_workers else None,
+        # Its own generator: creating the loader must not draw from the global torch RNG,
+        # which a resumed run restores from the checkpoint.
+        generator=torch.Generator().manual_seed(seed),
+        prefetch_factor=4 if cfg.loader_workers else None,
+        persistent_workers=False,
+    )
+    log.info(
+        "training %s (%s, %s) on %d images (%d val), %d iterations of batch %d, from %d",
+        cfg.model.backbone,
+        device,
+        precision,
+        len(train_set),
+        len(val_set),
+        total_iters,
+        cfg.batch_size,
+        iteration,
+    )
+    model.train()
+    window_start, window_images = time.perf_counter(), 0
+    for images, targets in loader:
+        epoch = iteration // per_epoch
+        images = [im.to(device, non_blocking=True) for im in images]
+        targets = [{k: v.to(device) for k, v in t.items()} for t in targets]
+        with autocast(device, precision):
+            losses = model(images, targets)
+        losses = {k: v.float() for k, v in losses.items()}
+        total = sum(losses.values())
+        _check_finite(losses, iteration + 1, epoch)
+        optimizer.zero_grad(set_to_none=True)
+        total.backward()
+        if cfg.grad_clip_norm > 0:
+            torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip_norm)
+        optimizer.step()
+        lr = optimizer.param_groups[0]["lr"]
+        scheduler.step()
+        iteration += 1
+        window_images += len(images)
+
+        record = {
+            "iteration": iteration,
+            "epoch": epoch,
+            "loss": float(total.detach()),
+            **{k: float(v.detach()) for k, v in losses.items()},
+            "lr": lr,
+        }
+        if iteration % cfg.log_every_iters == 0 or iteration == total_iters:
+            elapsed = time.perf_counter() - window_start
+            rate = window_images / max(elapsed, 1e-9)
+            eta_s = (total_iters - iteration) * cfg.batch_size / max(rate, 1e-9)
+            record["images_per_s"] = rate
+            log.info(
+                "iter %d/%d  epoch %d  loss %.4f  lr %.2e  %.2f images/s  ETA %s",
+                iteration,
+                total_iters,
+                epoch,
+                float(total),
+                lr,
+                rate,
+                _hms(eta_s),
+            )
+            window_start, window_images = time.perf_counter(), 0
+        _append(run_dir / TRAIN_LOG, record)
+        progress(iteration, total_iters)
+
+        epoch_end = iteration % per_epoch == 0
+        if epoch_end and ((epoch + 1) % cfg.val_every_epochs == 0 or iteration == total_iters):
+            stats = validate(model, val_set, device, precision)
+            _append(run_dir / VAL_LOG, {"iteration": iteration, "epoch": epoch, **stats})
+            log.info(
+                "validation after epoch %d: segm AP %.3f AR %.3f, bbox AP %.3f",
+                epoch,
+                stats["segm"]["AP"],
+                stats["segm"]["AR100"],
+                stats["bbox"]["AP"],
+            )
+            if stats["segm"]["AP"] > best["value"]:
+                best = {"metric": "segm AP", "value": stats["segm"]["AP"], "iteration": iteration}
+                checkpoint(best_path)
+            plot_training_curves(run_dir / TRAIN_LOG, run_dir / VAL_LOG, run_dir / "curves.png")
+            window_start = time.perf_counter()  # validation time is not training speed
+        if epoch_end or iteration % cfg.checkpoint_every_iters == 0:
+            checkpoint(last_path)
+        if stop_after_iters and iteration >= stop_after_iters:
+            break
+    if not best_path.is_file():  # no validation ran (stopped early): best is the last
+        checkpoint(best_path)
+    return TrainResult(iteration, best["value"], best["iteration"], last_path, best_path)
+
+
+def _hms(seconds: float) -> str:
+    seconds = int(seconds)
+    return f"{seconds // 3600}:{seconds % 3600 // 60:02d}:{seconds % 60:02d}"

@@ -1,0 +1,164 @@
+"""Mask-RG training: finite losses, overfitting a fixed batch, exact resume, non-finite losses,
+checkpoints, and the stage through the pipeline runner."""
+
+from __future__ import annotations
+
+import json
+import logging
+from dataclasses import replace
+from pathlib import Path
+
+import pytest
+import torch
+
+from maskrg import train as train_mod
+from maskrg.checkpoint import load_checkpoint, load_model
+from maskrg.config import MaskRGConfig, ModelConfig
+from maskrg.data import DepthCocoDataset, Preprocessing, collate
+from maskrg.errors import CheckpointError, TrainingError
+from maskrg.model import build_model
+
+LOG = logging.getLogger("test")
+# Small enough for a CPU test: R18, few proposals and ROIs, a one-layer mask head.
+TINY_MODEL = ModelConfig(
+    backbone="resnet18_fpn",
+    norm="group",
+    anchor_sizes=(8, 16, 32, 64, 128),
+    rpn_pre_nms_top_n_train=200,
+    rpn_post_nms_top_n_train=200,
+    rpn_pre_nms_top_n_test=100,
+    rpn_post_nms_top_n_test=100,
+    box_batch_size_per_image=32,
+    mask_head_layers=1,
+)
+TINY = MaskRGConfig(
+    model=TINY_MODEL,
+    epochs=2,
+    batch_size=2,
+    lr=0.01,
+    warmup_iters=2,
+    checkpoint_every_iters=3,
+    log_every_iters=1,
+    loader_workers=0,
+    threads=2,
+    val_max_images=2,
+)
+
+
+def _losses(run_dir: Path) -> list[dict]:
+    return [json.loads(line) for line in (run_dir / "train_log.jsonl").read_text().splitlines()]
+
+
+def test_lr_warms_up_linearly_then_stays_or_decays():
+    cfg = replace(TINY, warmup_iters=10)
+    assert train_mod.lr_factor(0, cfg, 100) == pytest.approx(1e-3)
+    assert train_mod.lr_factor(5, cfg, 100) == pytest.approx(0.5 * 1e-3 + 0.5)
+    assert train_mod.lr_factor(10, cfg, 100) == 1.0 == train_mod.lr_factor(99, cfg, 100)
+    cosine = replace(cfg, lr_schedule="cosine")
+    assert train_mod.lr_factor(55, cosine, 100) == pytest.approx(0.5)
+    assert train_mod.lr_factor(100, cosine, 100) == pytest.approx(0.0)
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(maskrg_dataset, tmp_path_factory) -> Path:
+    run_dir = tmp_path_factory.mktemp("train_full")
+    result = train_mod.train(maskrg_dataset, run_dir, TINY, seed=0, log=LOG)
+    assert result.iterations == 8  # 8 training images, batch 2, 2 epochs
+    return run_dir
+
+
+def test_training_writes_finite_losses_checkpoints_logs_and_curves(uninterrupted):
+    records = _losses(uninterrupted)
+    assert [r["iteration"] for r in records] == list(range(1, 9))
+    assert all(torch.isfinite(torch.tensor(r["loss"])) for r in records)
+    assert {"loss_mask", "loss_classifier", "loss_objectness", "lr"} <= set(records[0])
+    val = [json.loads(line) for line in (uninterrupted / "val_log.jsonl").read_text().splitlines()]
+    assert [v["epoch"] for v in val] == [0, 1]
+    assert {"AP", "AR100"} <= set(val[0]["segm"]) and "AP" in val[0]["bbox"]
+    assert (uninterrupted / "curves.png").stat().st_size > 0
+    state = load_checkpoint(uninterrupted / "checkpoints" / "last.pt")
+    assert state["iteration"] == 8 and state["epoch"] == 2
+    assert {"model", "optimizer", "scheduler", "rng", "preprocessing", "config", "best"} <= set(
+        state
+    )
+    assert state["preprocessing"] == Preprocessing(TINY.depth_near_m, TINY.depth_far_m).to_dict()
+
+
+def test_a_checkpoint_loads_as_a_frozen_model_with_its_preprocessing(uninterrupted):
+    model, prep, meta = load_model(uninterrupted / "checkpoints" / "best.pt")
+    assert not model.training and not any(p.requires_grad for p in model.parameters())
+    assert prep == Preprocessing(TINY.depth_near_m, TINY.depth_far_m)
+    assert meta["iteration"] == meta["best"]["iteration"]
+
+
+def test_stopped_run_resumes_with_the_uninterrupted_losses(maskrg_dataset, uninterrupted, tmp_path):
+    # Stop right after the iteration-3 checkpoint (mid-epoch 0), then run again to the end.
+    train_mod.train(maskrg_dataset, tmp_path, TINY, seed=0, log=LOG, stop_after_iters=3)
+    assert load_checkpoint(tmp_path / "checkpoints" / "last.pt")["iteration"] == 3
+    torch.manual_seed(12345)  # whatever the process did since: the checkpoint's RNG wins
+    result = train_mod.train(maskrg_dataset, tmp_path, TINY, seed=0, log=LOG)
+    assert result.iterations == 8
+    resumed, full = _losses(tmp_path), _losses(uninterrupted)
+    assert [r["iteration"] for r in resumed] == list(range(1, 9))
+    for a, b in zip(resumed, full, strict=True):
+        assert a["loss"] == b["loss"], f"iteration {a['iteration']}: {a['loss']} != {b['loss']}"
+
+
+def test_log_lines_after_the_checkpoint_are_dropped_on_resume(maskrg_dataset, tmp_path):
+    train_mod.train(maskrg_dataset, tmp_path, TINY, seed=0, log=LOG, stop_after_iters=3)
+    # A kill between checkpoints leaves log lines the resumed run will write again.
+    with (tmp_path / "train_log.jsonl").open("a") as f:
+        f.write(json.dumps({"iteration": 4, "loss": 123.0}) + "\n")
+    train_mod.train(maskrg_dataset, tmp_path, TINY, seed=0, log=LOG, stop_after_iters=4)
+    records = _losses(tmp_path)
+    assert [r["iteration"] for r in records] == [1, 2, 3, 4] and records[-1]["loss"] != 123.0
+
+
+def test_a_fixed_batch_is_overfitted(maskrg_dataset):
+    ds = DepthCocoDataset(maskrg_dataset, "train", Preprocessing(0.45, 0.8))
+    images, targets = collate([ds[0], ds[1]])
+    torch.manual_seed(0)
+    model = build_model(TINY_MODEL, 128)
+    model.train()
+    optimizer = torch.optim.SGD(model.parameters(), lr=0.01, momentum=0.9)
+    losses = []
+    for _ in range(30):
+        loss = sum(model(images, targets).values())
+        optimizer.zero_grad()
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), 10.0)
+        optimizer.step()
+        losses.append(float(loss))
+    assert sum(losses[-3:]) / 3 < 0.5 * sum(losses[:3]) / 3, losses
+
+
+def test_non_finite_loss_stops_with_the_loss_dict(maskrg_dataset, tmp_path, monkeypatch):
+    real_build = train_mod.build_model
+
+    def poisoned(cfg, size):
+        model = real_build(cfg, size)
+        forward = model.forward
+
+        def nan_mask_loss(images, targets=None):
+            out = forward(images, targets)
+            if model.training:
+                out["loss_mask"] = out["loss_mask"] * float("nan")
+            return out
+
+        model.forward = nan_mask_loss
+        return model
+
+    monkeypatch.setattr(train_mod, "build_model", poisoned)
+    with pytest.raises(TrainingError, match=r"non-finite loss at iteration 1 .*'loss_mask': nan"):
+        train_mod.train(maskrg_dataset, tmp_path, TINY, seed=0, log=LOG)
+
+
+def test_a_foreign_file_is_not_a_checkpoint(tmp_path):
+    torch.save({"weights": 1}, tmp_path / "x.pt")
+    with pytest.raises(CheckpointError, match="not a Mask-RG checkpoint"):
+        load_checkpoint(tmp_path / "x.pt")
+    (tmp_path / "cut.pt").write_bytes(b"PK\x03\x04 truncated")
+    with pytest.raises(CheckpointError, match="cannot read checkpoint"):
+        load_checkpoint(tmp_path / "cut.pt")
+    with pytest.raises(CheckpointError, match="pipelines run train-maskrg"):
+        load_checkpoint(tmp_path / "missing.pt")
