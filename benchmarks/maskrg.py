@@ -14,6 +14,13 @@ the work is skipped. Nothing is asserted; the figures go into the README.
 
 from __future__ import annotations
 
+import sys
+from pathlib import Path
+
+# Run as a script, this file's folder comes first on sys.path and its name would shadow the
+# `maskrg` package: drop that entry before importing the toolkit.
+sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
+
 import argparse
 import json
 import os
@@ -21,7 +28,6 @@ import platform
 import statistics
 import time
 from dataclasses import replace
-from pathlib import Path
 
 import torch
 

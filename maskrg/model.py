@@ -70,7 +70,7 @@ def build_model(cfg: ModelConfig, native_size: int) -> MaskRCNN:
         aspect_ratios=(tuple(cfg.anchor_aspect_ratios),) * N_LEVELS,
     )
     backbone = build_backbone(cfg)
-    return MaskRCNN(
+    model = MaskRCNN(
         backbone,
         num_classes=NUM_CLASSES,
         # Preprocessing normalises the depth already; the transform only resizes and batches.
@@ -92,6 +92,36 @@ def build_model(cfg: ModelConfig, native_size: int) -> MaskRCNN:
         box_detections_per_img=cfg.detections_per_image,
         box_score_thresh=cfg.score_threshold,
     )
+    return keep_box_math_in_float32(model)
+
+
+def _float_outputs(module: nn.Module, inputs, outputs):
+    if isinstance(outputs, torch.Tensor):
+        return outputs.float()
+    return type(outputs)(
+        [o.float() for o in x] if isinstance(x, list) else x.float() for x in outputs
+    )
+
+
+def _float_anchor_grid(module: nn.Module, args):
+    # The anchor generator takes its dtype from the feature maps; it only reads their sizes.
+    image_list, feature_maps = args
+    return image_list, [
+        f.new_empty((0, 0, *f.shape[-2:]), dtype=torch.float32) for f in feature_maps
+    ]
+
+
+def keep_box_math_in_float32(model: MaskRCNN) -> MaskRCNN:
+    """Under bf16 autocast, anchors, box deltas and hence every decoded box would be bf16: 8
+    mantissa bits quantise a 256-pixel coordinate to 1-2 pixels, and a one-pixel ground-truth
+    sliver became a zero-height box whose log-ratio target was infinite (a NaN box loss at
+    iteration 24 of the cpu preset). The convolutions stay bf16; the heads' outputs, anchors and
+    all box coding run in float32."""
+    model.rpn.anchor_generator.register_forward_pre_hook(_float_anchor_grid)
+    model.rpn.head.register_forward_hook(_float_outputs)
+    model.roi_heads.box_predictor.register_forward_hook(_float_outputs)
+    model.roi_heads.mask_predictor.register_forward_hook(_float_outputs)
+    return model
 
 
 def set_score_threshold(model: MaskRCNN, threshold: float) -> None:

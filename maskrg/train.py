@@ -264,7 +264,7 @@ def train(
                 iteration,
                 total_iters,
                 epoch,
-                float(total),
+                float(total.detach()),
                 lr,
                 rate,
                 _hms(eta_s),

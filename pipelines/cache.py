@@ -77,14 +77,31 @@ def package_dir(package: str) -> Path:
     return Path(next(iter(spec.submodule_search_locations)))
 
 
+def module_file(module: str) -> Path:
+    """The source file of a module inside a package (e.g. maskrg.train)."""
+    spec = importlib.util.find_spec(module)
+    if spec is None or spec.origin is None or spec.submodule_search_locations:
+        raise StageError(f"module '{module}' cannot be found; is the toolkit installed?")
+    return Path(spec.origin)
+
+
+def file_hash(path: Path) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
 @functools.cache
-def code_version(package: str) -> dict[str, str]:
-    """{"version": distribution version, "source_sha256": hash of the package's source}."""
+def code_version(name: str) -> dict[str, str]:
+    """{"version": distribution version, "source_sha256": hash of the source}. `name` is a
+    top-level package (every .py file under it counts) or a dotted module (only its file counts:
+    a stage can name the modules it runs, so an edit elsewhere in the package, e.g. to the
+    evaluation report, does not invalidate a trained model)."""
     try:
         version = importlib.metadata.version(DIST_NAME)
     except importlib.metadata.PackageNotFoundError:
         version = "unknown"
-    return {"version": version, "source_sha256": source_hash(package_dir(package))}
+    if "." in name:
+        return {"version": version, "source_sha256": file_hash(module_file(name))}
+    return {"version": version, "source_sha256": source_hash(package_dir(name))}
 
 
 # --------------------------------------------------------------------------- atomic files

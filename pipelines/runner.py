@@ -67,7 +67,8 @@ class Stage:
     # "section.key"s that change how a stage runs but not what it outputs (e.g. worker counts):
     # left out of the fingerprint, so a run resumes whatever their value.
     unfingerprinted: tuple[str, ...] = ()
-    code_packages: tuple[str, ...] = ()  # packages whose source is part of the fingerprint
+    # Packages (every source file) or dotted modules (one file) whose source is fingerprinted.
+    code_packages: tuple[str, ...] = ()
     # "module:function" (imported only when the stage runs) or a callable; None: not built yet.
     entry: str | Callable[[StageContext], None] | None = None
     # The config the upstream stages are resolved with (e.g. datagen names its object set).

@@ -18,6 +18,13 @@ def _objects_inputs(config: Any) -> dict[str, Any]:
     return set_input_hashes(config.objects)
 
 
+# What training computes with. Left out on purpose: maskrg.config (the resolved config values are
+# fingerprinted themselves), errors (messages), plots (curves.png) and stage (a thin wrapper that
+# also holds the evaluation's entry point).
+TRAIN_MASKRG_MODULES = tuple(
+    f"maskrg.{m}" for m in ("checkpoint", "cocoeval", "data", "inference", "model", "train")
+)
+
 STAGES = StageRegistry(
     [
         Stage(
@@ -51,7 +58,9 @@ STAGES = StageRegistry(
                 "maskrg.log_every_iters",
                 "maskrg.checkpoint_every_iters",
             ),
-            code_packages=("maskrg",),
+            # The modules training runs: adding to maskrg (the report, the scorer) or editing the
+            # evaluation does not invalidate a trained model.
+            code_packages=TRAIN_MASKRG_MODULES,
             entry="maskrg.stage:run_train",
         ),
         Stage(

@@ -292,7 +292,9 @@ def test_optional_rgb_is_written_with_the_scene(worker, tmp_path):
     dataset = tmp_path / "dataset"
     for sub in ("depth", "scenes", "rgb"):
         (dataset / sub).mkdir(parents=True)
-    anns = coco.annotate_instances(frame.instance_ids, {o["instance_id"]: o["name"] for o in record.objects})
+    anns = coco.annotate_instances(
+        frame.instance_ids, {o["instance_id"]: o["name"] for o in record.objects}
+    )
     image, _ = writer.write_scene(dataset, record, frame_rgb, anns, cfg)
     stored = cv2.imread(str(dataset / image["rgb_file"]), cv2.IMREAD_COLOR)
     np.testing.assert_array_equal(stored[..., ::-1], frame_rgb.rgb)
@@ -303,7 +305,12 @@ def test_unoccluded_silhouette_matches_a_render_of_the_object_alone(worker, body
     from datagen.generate import silhouette_area
 
     quat = [0.8, 0.3, -0.4, 0.33]
-    obj = {"body": body, "instance_id": 1, "position_m": [0.05, 0.02, 0.04], "quaternion_wxyz": quat}
+    obj = {
+        "body": body,
+        "instance_id": 1,
+        "position_m": [0.05, 0.02, 0.04],
+        "quaternion_wxyz": quat,
+    }
     frame = worker.pose_scene([obj])
     index = _instance_of(worker, body.rsplit("_", 1)[0])
     rendered = np.count_nonzero(frame.instance_ids == 1)

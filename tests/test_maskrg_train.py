@@ -162,3 +162,95 @@ def test_a_foreign_file_is_not_a_checkpoint(tmp_path):
         load_checkpoint(tmp_path / "cut.pt")
     with pytest.raises(CheckpointError, match="pipelines run train-maskrg"):
         load_checkpoint(tmp_path / "missing.pt")
+
+
+# --------------------------------------------------------------------------- through the stage
+
+TINY_OVERRIDES = [
+    "maskrg.model.backbone=resnet18_fpn",
+    "maskrg.model.norm=group",
+    "maskrg.model.anchor_sizes=[8, 16, 32, 64, 128]",
+    "maskrg.model.rpn_pre_nms_top_n_train=200",
+    "maskrg.model.rpn_post_nms_top_n_train=200",
+    "maskrg.model.rpn_pre_nms_top_n_test=100",
+    "maskrg.model.rpn_post_nms_top_n_test=100",
+    "maskrg.model.box_batch_size_per_image=32",
+    "maskrg.model.mask_head_layers=1",
+    "maskrg.epochs=2",
+    "maskrg.batch_size=2",
+    "maskrg.lr=0.01",
+    "maskrg.warmup_iters=2",
+    "maskrg.checkpoint_every_iters=3",
+    "maskrg.log_every_iters=1",
+    "maskrg.loader_workers=0",
+    "maskrg.threads=2",
+    "maskrg.val_max_images=2",
+]
+
+
+def test_tiny_overrides_are_the_tiny_config():
+    from pipelines import config as config_mod
+
+    assert config_mod.load_config("paper", overrides=TINY_OVERRIDES).maskrg == TINY
+
+
+def test_stage_killed_after_a_checkpoint_resumes_exactly_and_then_is_cached(
+    maskrg_dataset, uninterrupted, tmp_path
+):
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from conftest import maskrg_dataset_overrides
+
+    root = maskrg_dataset.parents[3]  # <root>/runs/datagen/<fp>/dataset
+    sets = [a for o in maskrg_dataset_overrides(root) + TINY_OVERRIDES for a in ("--set", o)]
+    cmd = [sys.executable, "-m", "pipelines.cli", "run", "train-maskrg", "--preset", "smoke", *sets]
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    out = (tmp_path / "first.log").open("w")  # a file, not a pipe nobody reads while it runs
+    proc = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT, env=env)
+    run_dirs = root / "runs" / "train-maskrg"
+    deadline = time.monotonic() + 300
+    # Kill once iteration 4 is logged: the iteration-3 checkpoint is on disk, 4 is not saved.
+    while time.monotonic() < deadline and proc.poll() is None:
+        logs = list(run_dirs.glob("*/train_log.jsonl"))
+        if logs and len(logs[0].read_text().splitlines()) >= 4:
+            break
+        time.sleep(0.05)
+    assert proc.poll() is None, (tmp_path / "first.log").read_text()
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    (run_dir,) = [p for p in run_dirs.iterdir() if p.is_dir()]
+    assert load_checkpoint(run_dir / "checkpoints" / "last.pt")["iteration"] == 3
+
+    done = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=600)
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert "resuming from" in done.stdout + done.stderr
+    resumed, full = _losses(run_dir), _losses(uninterrupted)
+    assert [r["iteration"] for r in resumed] == list(range(1, 9))
+    assert [r["loss"] for r in resumed] == [r["loss"] for r in full]
+
+    again = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=120)
+    assert again.returncode == 0 and "skip train-maskrg" in again.stdout + again.stderr
+
+
+def test_a_one_pixel_object_gives_a_finite_box_loss_under_bf16():
+    # A 1-pixel ground truth at (403, 403) of a 512 image, resized to 256: its box is
+    # [201.5, 202], which bf16 (spacing 1 there) rounds to zero height. With box coding in bf16
+    # that gave an infinite log-ratio target and a NaN box loss (seen in the cpu preset).
+    masks = torch.zeros(2, 512, 512, dtype=torch.uint8)
+    masks[0, 403, 403] = 1
+    masks[1, 100:160, 200:290] = 1
+    target = {
+        "boxes": torch.tensor([[403.0, 403.0, 404.0, 404.0], [200.0, 100.0, 290.0, 160.0]]),
+        "labels": torch.ones(2, dtype=torch.int64),
+        "masks": masks,
+    }
+    torch.manual_seed(0)
+    model = build_model(replace(TINY_MODEL, image_size=256), 512)
+    model.train()
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        losses = model([torch.zeros(3, 512, 512)], [target])
+    assert all(torch.isfinite(v).item() for v in losses.values()), losses
