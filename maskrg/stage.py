@@ -44,15 +44,9 @@ def run_eval(ctx) -> None:
 
 def log_summary(log, metrics: dict, out_dir: Path) -> None:
     segm = metrics["coco"]["segm"]["pycocotools"]
-    bbox = metrics["coco"]["bbox"]["pycocotools"]
     log.info(
-        "%s split, %d images: segm AP %.3f AR100 %.3f | bbox AP %.3f AR100 %.3f | %.0f ms/image",
-        metrics["split"],
-        metrics["n_images"],
-        segm["AP"],
+        "segm AR100 %.3f, %.0f ms/image; report: %s",
         segm["AR100"],
-        bbox["AP"],
-        bbox["AR100"],
         metrics["inference_ms"]["mean"],
+        Path(out_dir) / "report.md",
     )
-    log.info("report: %s", Path(out_dir) / "report.md")

@@ -173,11 +173,13 @@ def default_eval_dir(checkpoint: Path, dataset: Path) -> Path:
 
 
 def _cmd_eval_maskrg(args: argparse.Namespace) -> int:
+    from maskrg.data import read_dataset_meta
     from maskrg.evaluate import evaluate_checkpoint
     from maskrg.stage import log_summary
 
     cfg = _load(args).maskrg_eval
     checkpoint, dataset = Path(args.checkpoint), Path(args.dataset)
+    read_dataset_meta(dataset)  # a wrong folder fails here, before the model is loaded
     out = Path(args.out) if args.out else default_eval_dir(checkpoint, dataset)
     out.mkdir(parents=True, exist_ok=True)
     metrics = evaluate_checkpoint(checkpoint, dataset, out, cfg, logging.getLogger("eval-maskrg"))

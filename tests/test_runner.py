@@ -507,3 +507,34 @@ def test_killed_run_resumes_to_the_same_result(tmp_path):
     expected = {f"item_{i:03d}.txt": counting_stage.item_bytes(0, i) for i in range(n)}
     assert item_files(ref_dir) == expected
     assert item_files(run_dir) == expected
+
+
+# --------------------------------------------------------------------------- module-level code versions
+
+
+def test_a_dotted_name_fingerprints_one_module_file():
+    import hashlib
+
+    import maskrg.train
+
+    version = cache.code_version("maskrg.train")
+    expected = hashlib.sha256(Path(maskrg.train.__file__).read_bytes()).hexdigest()
+    assert version["source_sha256"] == expected
+    assert cache.code_version("maskrg")["source_sha256"] != expected
+    with pytest.raises(StageError, match="cannot be found"):
+        cache.code_version("maskrg.no_such_module")
+
+
+def test_train_maskrg_fingerprints_every_module_training_imports():
+    import subprocess
+    import sys
+
+    from pipelines.stages import TRAIN_MASKRG_MODULES
+
+    # Left out on purpose (see pipelines/stages.py): they cannot change what training computes.
+    exempt = {"maskrg", "maskrg.config", "maskrg.errors", "maskrg.plots"}
+    code = "import sys, maskrg.train; print(' '.join(m for m in sys.modules if m.startswith('maskrg')))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    imported = set(out.stdout.split())
+    assert imported - exempt <= set(TRAIN_MASKRG_MODULES), imported - exempt - set(TRAIN_MASKRG_MODULES)
+    assert "maskrg.evaluate" not in TRAIN_MASKRG_MODULES
