@@ -6,8 +6,8 @@ from pathlib import Path
 
 import pytest
 
-import pipelines  # noqa: F401  (imports triton before any GL context: see pipelines/__init__.py)
 import datagen  # noqa: F401  (chooses the GL backend before anything imports mujoco)
+import pipelines  # noqa: F401  (imports triton before any GL context: see pipelines/__init__.py)
 from datagen import objects
 from datagen.config import DatagenConfig, ObjectsConfig
 

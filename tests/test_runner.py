@@ -536,5 +536,7 @@ def test_train_maskrg_fingerprints_every_module_training_imports():
     code = "import sys, maskrg.train; print(' '.join(m for m in sys.modules if m.startswith('maskrg')))"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     imported = set(out.stdout.split())
-    assert imported - exempt <= set(TRAIN_MASKRG_MODULES), imported - exempt - set(TRAIN_MASKRG_MODULES)
+    assert imported - exempt <= set(TRAIN_MASKRG_MODULES), (
+        imported - exempt - set(TRAIN_MASKRG_MODULES)
+    )
     assert "maskrg.evaluate" not in TRAIN_MASKRG_MODULES
