@@ -70,9 +70,7 @@ def silhouette_area(scene: CompiledScene, data: mujoco.MjData, index: int) -> fl
     than one extra render per object). Measured within ~1% of the renderer's own count."""
     inst = scene.instances[index]
     asset = scene.assets[inst.asset_index]
-    world = (
-        asset.visual_vertices @ data.xmat[inst.body_id].reshape(3, 3).T + data.xpos[inst.body_id]
-    )
+    world = asset.visual_vertices @ data.xmat[inst.body_id].reshape(3, 3).T + data.xpos[inst.body_id]
     cam = scene.camera
     depth = cam.height_m - world[:, 2]
     f = cam.focal_px
@@ -161,9 +159,7 @@ class HeapWorker:
                     "asset_hash": asset.asset_hash,
                     "position_m": [float(x) for x in pos],
                     "quaternion_wxyz": [float(x) for x in quat],
-                    "unoccluded_pixels": round(
-                        silhouette_area(self.scene, self.data, inst_index), 2
-                    ),
+                    "unoccluded_pixels": round(silhouette_area(self.scene, self.data, inst_index), 2),
                 }
             )
         # Renderer labels are instance-table indices + 1; relabel to drop order (1..n).
