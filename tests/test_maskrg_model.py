@@ -1,0 +1,85 @@
+"""The Mask R-CNN builder: backbones from scratch, feature levels, transform size, settings."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import pytest
+import torch
+
+from maskrg.config import ModelConfig
+from maskrg.model import (
+    autocast,
+    build_backbone,
+    build_model,
+    resolve_precision,
+    set_score_threshold,
+)
+
+SMALL = ModelConfig(
+    rpn_pre_nms_top_n_test=50,
+    rpn_post_nms_top_n_test=50,
+    box_batch_size_per_image=16,
+    mask_head_layers=1,
+)
+
+
+@pytest.mark.parametrize("backbone", ["resnet50_fpn", "resnet18_fpn", "mobilenet_v3_fpn"])
+def test_every_backbone_gives_five_levels_at_strides_4_to_64(backbone):
+    net = build_backbone(replace(SMALL, backbone=backbone, norm="group"))
+    with torch.no_grad():
+        features = net(torch.zeros(1, 3, 128, 128))
+    assert list(features) == ["0", "1", "2", "3", "pool"]
+    assert [f.shape[-1] for f in features.values()] == [32, 16, 8, 4, 2]
+    assert all(f.shape[1] == 256 for f in features.values())
+
+
+def test_norm_choice_reaches_the_backbone():
+    def norms(kind):
+        net = build_backbone(replace(SMALL, backbone="resnet18_fpn", norm=kind))
+        return {type(m).__name__ for m in net.modules()} & {
+            "BatchNorm2d",
+            "GroupNorm",
+            "FrozenBatchNorm2d",
+        }
+
+    assert norms("batch") == {"BatchNorm2d"}
+    assert norms("group") == {"GroupNorm"}
+
+
+def test_transform_keeps_the_native_size_unless_told():
+    native = build_model(replace(SMALL, backbone="resnet18_fpn"), 320)
+    assert native.transform.min_size == (320,) and native.transform.max_size == 320
+    resized = build_model(replace(SMALL, backbone="resnet18_fpn", image_size=256), 512)
+    assert resized.transform.min_size == (256,) and resized.transform.max_size == 256
+
+
+def test_eval_mode_returns_detections_in_the_input_frame_and_respects_the_threshold():
+    torch.manual_seed(0)
+    model = build_model(replace(SMALL, backbone="resnet18_fpn", score_threshold=0.0), 96).eval()
+    with torch.no_grad():
+        (out,) = model([torch.randn(3, 96, 96)])
+    assert out["masks"].shape[1:] == (1, 96, 96)
+    assert len(out["scores"]) <= 100
+    set_score_threshold(model, 0.99)  # an untrained model is never that sure
+    with torch.no_grad():
+        (out,) = model([torch.randn(3, 96, 96)])
+    assert len(out["scores"]) == 0
+
+
+def test_config_rejects_bad_values():
+    with pytest.raises(ValueError, match="detections_per_image must be >= 100"):
+        ModelConfig(detections_per_image=50)
+    with pytest.raises(ValueError, match="one size per feature level"):
+        build_model(replace(SMALL, anchor_sizes=(16, 32)), 128)
+
+
+def test_precision_resolution():
+    cpu = torch.device("cpu")
+    assert resolve_precision("fp32", cpu) == "fp32"
+    assert resolve_precision("bf16", cpu) == "bf16"
+    assert resolve_precision("auto", cpu) in ("bf16", "fp32")
+    with autocast(cpu, "bf16"):
+        assert torch.mm(torch.ones(2, 2), torch.ones(2, 2)).dtype == torch.bfloat16
+    with autocast(cpu, "fp32"):
+        assert torch.mm(torch.ones(2, 2), torch.ones(2, 2)).dtype == torch.float32

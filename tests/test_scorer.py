@@ -1,0 +1,123 @@
+"""Eq. 1 on hand-made masks: found, missing, below threshold, duplicates, out of view, empty."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from maskrg.inference import Prediction
+from maskrg.scorer import iou_matrix, match_one_to_one, segmentation_score
+
+H = W = 40
+
+
+def _scene() -> np.ndarray:
+    """Three disjoint objects: ids 3 (10x10), 5 (10x20) and 9 (5x5)."""
+    ids = np.zeros((H, W), np.int32)
+    ids[0:10, 0:10] = 3
+    ids[20:30, 0:20] = 5
+    ids[30:35, 30:35] = 9
+    return ids
+
+
+def _pred(masks: list[np.ndarray], scores: list[float]) -> Prediction:
+    if not masks:
+        return Prediction(
+            np.zeros(0, np.float32), np.zeros((0, 4), np.float32), np.zeros((0, H, W), bool)
+        )
+    return Prediction(
+        np.array(scores, np.float32), np.zeros((len(masks), 4), np.float32), np.stack(masks)
+    )
+
+
+def _exact(ids: np.ndarray, k: int) -> np.ndarray:
+    return ids == k
+
+
+def test_everything_found_scores_the_mean_iou():
+    ids = _scene()
+    shrunk = _exact(ids, 5).copy()
+    shrunk[20:30, 18:20] = False  # 180 of 200 pixels: IoU 0.9
+    pred = _pred([_exact(ids, 3), shrunk, _exact(ids, 9)], [0.99, 0.95, 0.9])
+    s = segmentation_score(pred, ids, n_objects=3, confidence_threshold=0.8, iou_threshold=0.8)
+    assert (s.n_true, s.n_false_neg) == (3, 0)
+    assert s.ious == pytest.approx((1.0, 0.9, 1.0))
+    assert s.score == pytest.approx((1.0 + 0.9 + 1.0) / 3)
+    assert s.matches == ((3, 0), (5, 1), (9, 2))
+
+
+def test_a_missing_object_costs_its_iou_and_the_penalty():
+    ids = _scene()
+    pred = _pred([_exact(ids, 3), _exact(ids, 5)], [0.99, 0.95])
+    s = segmentation_score(pred, ids, 3, 0.8, 0.8)
+    assert (s.n_true, s.n_false_neg) == (2, 1)
+    assert s.score == pytest.approx(2.0 / 3 - 0.02)
+
+
+def test_iou_at_or_below_the_threshold_is_not_a_true_detection():
+    ids = _scene()
+    half = _exact(ids, 5).copy()
+    half[20:30, 10:20] = False  # IoU 0.5
+    pred = _pred([_exact(ids, 3), half, _exact(ids, 9)], [0.99, 0.99, 0.99])
+    s = segmentation_score(pred, ids, 3, 0.8, 0.85)
+    assert s.n_true == 2 and s.ious[1] == 0.0
+    assert s.score == pytest.approx(2.0 / 3 - 0.02)
+    # The IoU threshold is strict: exactly 0.5 with a 0.5 threshold does not count either.
+    assert segmentation_score(pred, ids, 3, 0.8, 0.5).n_true == 2
+
+
+def test_low_confidence_predictions_do_not_count():
+    ids = _scene()
+    pred = _pred([_exact(ids, 3), _exact(ids, 5), _exact(ids, 9)], [0.99, 0.79, 0.5])
+    s = segmentation_score(pred, ids, 3, 0.8, 0.8)
+    assert s.n_true == 1 and s.matches == ((3, 0),)
+
+
+def test_a_duplicate_prediction_is_not_counted_twice():
+    ids = _scene()
+    slightly_off = _exact(ids, 3).copy()
+    slightly_off[9, :] = False  # IoU 0.9
+    pred = _pred([slightly_off, _exact(ids, 3)], [0.99, 0.9])
+    s = segmentation_score(pred, ids, 3, 0.8, 0.8)
+    assert s.n_true == 1
+    assert s.matches == ((3, 1),)  # the better mask wins, whatever its confidence rank
+    assert s.score == pytest.approx(1.0 / 3 - 0.02 * 2)
+
+
+def test_an_object_out_of_view_is_a_false_negative():
+    ids = _scene()  # three visible, but four were dropped: one was pushed off the table
+    pred = _pred([_exact(ids, 3), _exact(ids, 5), _exact(ids, 9)], [0.99] * 3)
+    s = segmentation_score(pred, ids, 4, 0.8, 0.8)
+    assert (s.n_true, s.n_false_neg) == (3, 1)
+    assert s.score == pytest.approx(3.0 / 4 - 0.02)
+    assert s.recall() == pytest.approx(0.75)
+
+
+def test_no_predictions_scores_minus_the_full_penalty():
+    s = segmentation_score(_pred([], []), _scene(), 3, 0.8, 0.8)
+    assert (s.n_true, s.n_false_neg) == (0, 3)
+    assert s.score == pytest.approx(-0.06)
+    assert s.ious == (0.0, 0.0, 0.0)
+
+
+def test_more_visible_objects_than_dropped_is_an_error():
+    with pytest.raises(ValueError, match="objects dropped"):
+        segmentation_score(_pred([], []), _scene(), 2, 0.8, 0.8)
+
+
+def test_iou_matrix_against_the_definition():
+    ids = _scene()
+    rng = np.random.default_rng(0)
+    masks = rng.random((4, H, W)) < 0.3
+    ious, gt_ids = iou_matrix(masks, ids)
+    assert gt_ids.tolist() == [3, 5, 9]
+    for k in range(4):
+        for g, gid in enumerate(gt_ids):
+            gt = ids == gid
+            expected = (masks[k] & gt).sum() / (masks[k] | gt).sum()
+            assert ious[k, g] == pytest.approx(expected)
+
+
+def test_matching_uses_each_side_once():
+    ious = np.array([[0.9, 0.6], [0.95, 0.2], [0.1, 0.7]])
+    assert sorted(match_one_to_one(ious, 0.5)) == [(1, 0), (2, 1)]
