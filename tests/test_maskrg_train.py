@@ -179,6 +179,7 @@ TINY_OVERRIDES = [
     "maskrg.epochs=2",
     "maskrg.batch_size=2",
     "maskrg.lr=0.01",
+    "maskrg.lr_schedule=constant",
     "maskrg.warmup_iters=2",
     "maskrg.checkpoint_every_iters=3",
     "maskrg.log_every_iters=1",
@@ -191,7 +192,8 @@ TINY_OVERRIDES = [
 def test_tiny_overrides_are_the_tiny_config():
     from pipelines import config as config_mod
 
-    assert config_mod.load_config("paper", overrides=TINY_OVERRIDES).maskrg == TINY
+    # On top of the smoke preset, which the stage test runs with (its datagen settings).
+    assert config_mod.load_config("smoke", overrides=TINY_OVERRIDES).maskrg == TINY
 
 
 def test_stage_killed_after_a_checkpoint_resumes_exactly_and_then_is_cached(
