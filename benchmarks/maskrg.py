@@ -36,6 +36,7 @@ from maskrg.config import MaskRGConfig, ModelConfig
 from maskrg.data import Augment, DepthCocoDataset, EpochBatches, Preprocessing, collate
 from maskrg.inference import prepare_for_inference, timed_predict
 from maskrg.model import autocast, build_model, set_score_threshold
+from maskrg.scorer import set_test_proposals
 
 
 def _machine() -> dict:
@@ -196,10 +197,11 @@ def main() -> None:
         model, ckpt_prep, meta = load_model(args.checkpoint)
         ckpt_set = DepthCocoDataset(args.dataset, "val", ckpt_prep, max_images=16)
         rows = {}
-        for threshold in (0.05, 0.8):
+        for threshold, proposals in ((0.05, (1000, 1000)), (0.8, (1000, 1000)), (0.8, (300, 300))):
             for precision in args.precisions:
                 set_score_threshold(model, threshold)
-                rows[f"score>{threshold} {precision}"] = time_inference(
+                set_test_proposals(model, *proposals)
+                rows[f"score>{threshold} proposals {proposals[1]} {precision}"] = time_inference(
                     model, ckpt_set, precision, args.infer_images * 2
                 )
         report["trained_inference"] = {

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import torch
 
 from maskrg.checkpoint import load_model
 from maskrg.inference import Prediction, prepare_for_inference, timed_predict
@@ -109,6 +110,13 @@ def segmentation_score(
     )
 
 
+def set_test_proposals(model: torch.nn.Module, per_level: int, kept: int) -> None:
+    """Cut the RPN's inference proposals (per FPN level before NMS, and kept after NMS): with a
+    high confidence threshold few survive anyway, and the box head's cost scales with them."""
+    model.rpn._pre_nms_top_n["testing"] = int(per_level)
+    model.rpn._post_nms_top_n["testing"] = int(kept)
+
+
 class Scorer:
     """A frozen Mask-RG checkpoint as the reward generator: depth in metres -> SegScore.
 
@@ -122,12 +130,15 @@ class Scorer:
         iou_threshold: float,
         device: str = "auto",
         precision: str = "auto",
+        proposals: tuple[int, int] | None = None,
     ) -> None:
         self.device = resolve_device(device)
         self.precision = resolve_precision(precision, self.device)
         model, self.preprocessing, self.meta = load_model(Path(checkpoint), self.device)
         self.model = prepare_for_inference(model, self.device)
         set_score_threshold(self.model, confidence_threshold)
+        if proposals is not None:
+            set_test_proposals(self.model, *proposals)
         self.confidence_threshold = confidence_threshold
         self.iou_threshold = iou_threshold
         self.last_ms = 0.0
