@@ -70,7 +70,9 @@ def silhouette_area(scene: CompiledScene, data: mujoco.MjData, index: int) -> fl
     than one extra render per object). Measured within ~1% of the renderer's own count."""
     inst = scene.instances[index]
     asset = scene.assets[inst.asset_index]
-    world = asset.visual_vertices @ data.xmat[inst.body_id].reshape(3, 3).T + data.xpos[inst.body_id]
+    world = (
+        asset.visual_vertices @ data.xmat[inst.body_id].reshape(3, 3).T + data.xpos[inst.body_id]
+    )
     cam = scene.camera
     depth = cam.height_m - world[:, 2]
     f = cam.focal_px
@@ -96,12 +98,22 @@ class HeapWorker:
     """Everything one process needs to make scenes: the compiled model, its data, a renderer."""
 
     def __init__(
-        self, assets: list[ObjectAsset], cfg: DatagenConfig, seed: int, max_hull_vertices: int = 32
+        self,
+        assets: list[ObjectAsset],
+        cfg: DatagenConfig,
+        seed: int,
+        max_hull_vertices: int = 32,
+        pusher: bool = False,
     ):
         self.cfg = cfg
         self.seed = seed
         self.scene = compile_scene(
-            assets, camera_of(cfg), cfg.workspace_size_m, cfg.timestep_s, max_hull_vertices
+            assets,
+            camera_of(cfg),
+            cfg.workspace_size_m,
+            cfg.timestep_s,
+            max_hull_vertices,
+            pusher=pusher,
         )
         self.data = mujoco.MjData(self.scene.model)
         self.renderer = SceneRenderer(self.scene)
@@ -159,7 +171,9 @@ class HeapWorker:
                     "asset_hash": asset.asset_hash,
                     "position_m": [float(x) for x in pos],
                     "quaternion_wxyz": [float(x) for x in quat],
-                    "unoccluded_pixels": round(silhouette_area(self.scene, self.data, inst_index), 2),
+                    "unoccluded_pixels": round(
+                        silhouette_area(self.scene, self.data, inst_index), 2
+                    ),
                 }
             )
         # Renderer labels are instance-table indices + 1; relabel to drop order (1..n).

@@ -22,6 +22,11 @@ VISUAL_GROUP = 0
 CONTACT_SOLREF = (0.01, 1.0)  # time constant 0.01 s, critical damping: measured good for clutter
 PARK_DISTANCE_M = 50.0  # parked bodies sit this far away, outside every camera view
 TABLE_HALF_SIZE_M = 1.0  # the rendered table plane extends well beyond the workspace
+PUSHER_BODY = "pusher"
+PUSHER_GROUP = 4  # collides, but is never drawn: captures show the heap only
+PUSHER_RADIUS_M = 0.01  # a 2 cm wide, 6 cm tall fingertip (a closed gripper's size)
+PUSHER_HALF_LENGTH_M = 0.03
+PUSHER_PARK_M = (-PARK_DISTANCE_M, -PARK_DISTANCE_M, 1.0)
 
 
 @dataclass(frozen=True)
@@ -87,6 +92,7 @@ class CompiledScene:
     hull_contype: np.ndarray  # compile-time values, restored when an instance is activated
     hull_conaffinity: np.ndarray
     geom_to_instance: np.ndarray  # geom id -> instance index + 1 (0: not an object)
+    pusher_mocap: int | None = None  # mocap index of the pusher body, when the scene has one
 
     def instances_of(self, asset_index: int) -> list[int]:
         return [i for i, inst in enumerate(self.instances) if inst.asset_index == asset_index]
@@ -117,9 +123,11 @@ def build_spec(
     timestep_s: float,
     max_hull_vertices: int = 32,
     copies: Sequence[int] | None = None,
+    pusher: bool = False,
 ) -> mujoco.MjSpec:
-    """The scene as an MjSpec: plane table, light, camera, and `copies[k]` parked instances of
-    asset k (default: each asset's max_instances)."""
+    """The scene as an MjSpec: plane table, light, camera, `copies[k]` parked instances of
+    asset k (default: each asset's max_instances) and, with `pusher`, a kinematic (mocap)
+    cylinder fingertip that pushes objects, parked far away."""
     spec = mujoco.MjSpec()
     spec.modelname = "heap"
     spec.option.timestep = timestep_s
@@ -189,7 +197,23 @@ def build_spec(
             vis.contype = 0
             vis.conaffinity = 0
             vis.rgba = list(type_colour(k))
+    if pusher:
+        _add_pusher(spec)
     return spec
+
+
+def _add_pusher(spec: mujoco.MjSpec) -> None:
+    body = spec.worldbody.add_body()
+    body.name = PUSHER_BODY
+    body.mocap = True
+    body.pos = list(PUSHER_PARK_M)
+    tip = body.add_geom()
+    tip.name = "pusher_tip"
+    tip.type = mujoco.mjtGeom.mjGEOM_CYLINDER
+    tip.size = [PUSHER_RADIUS_M, PUSHER_HALF_LENGTH_M, 0.0]
+    tip.group = PUSHER_GROUP
+    tip.friction = [0.5, 0.005, 0.0001]
+    tip.solref = list(CONTACT_SOLREF)
 
 
 def compile_scene(
@@ -199,14 +223,19 @@ def compile_scene(
     timestep_s: float,
     max_hull_vertices: int = 32,
     copies: Sequence[int] | None = None,
+    pusher: bool = False,
 ) -> CompiledScene:
     """Compile the scene once; the returned instances start parked (see `park_all`)."""
-    spec = build_spec(assets, camera, workspace_size_m, timestep_s, max_hull_vertices, copies)
+    spec = build_spec(
+        assets, camera, workspace_size_m, timestep_s, max_hull_vertices, copies, pusher
+    )
     model = spec.compile()
     instances = []
     geom_to_instance = np.zeros(model.ngeom, np.int32)
     for body_id in range(1, model.nbody):
         name = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, body_id)
+        if name == PUSHER_BODY:
+            continue
         asset_name, _, copy = name.rpartition("_")
         asset_index = next(k for k, a in enumerate(assets) if a.name == asset_name)
         geoms = [g for g in range(model.ngeom) if model.geom_bodyid[g] == body_id]
@@ -235,6 +264,11 @@ def compile_scene(
         hull_contype=model.geom_contype.copy(),
         hull_conaffinity=model.geom_conaffinity.copy(),
         geom_to_instance=geom_to_instance,
+        pusher_mocap=(
+            int(model.body_mocapid[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, PUSHER_BODY)])
+            if pusher
+            else None
+        ),
     )
 
 

@@ -1,0 +1,82 @@
+"""The push environment: gymnasium's checker, a push on an isolated box, an empty push, heaps."""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from pushdqn.actions import Push
+from pushdqn.env import EnvConfig, PushEnv
+from pushdqn.heaps import heap_document, load_heap, save_heap
+from tests.conftest import tiny_datagen_config
+
+
+def _no_score(depth_m, instance_ids, n_objects):
+    return SimpleNamespace(score=0.0, n_true=0, n_false_neg=n_objects)
+
+
+@pytest.fixture(scope="module")
+def env(blocks_assets):
+    e = PushEnv(
+        blocks_assets,
+        tiny_datagen_config(image_size=256),
+        _no_score,
+        EnvConfig(min_objects=4, max_objects=6, max_pushes=3),
+    )
+    yield e
+    e.close()
+
+
+def _cube_heap(env, tmp_path, xy=(0.0, 0.0)):
+    cube = next(
+        i
+        for i, inst in enumerate(env.scene.instances)
+        if env.scene.assets[inst.asset_index].name == "cube"
+    )
+    from datagen.scene import activate, park_all
+    import mujoco
+
+    park_all(env.scene, env.data)
+    activate(env.scene, env.data, cube, np.array([*xy, 0.025]), np.array([1.0, 0, 0, 0]))
+    mujoco.mj_forward(env.scene.model, env.data)
+    path = tmp_path / "cube.json"
+    save_heap(path, heap_document(env.scene, env.data, [cube], task="test"))
+    return path, cube
+
+
+def test_gymnasium_env_checker_passes(env):
+    from gymnasium.utils.env_checker import check_env
+
+    check_env(env, skip_render_check=True)
+
+
+def test_a_push_moves_an_isolated_cube_by_the_push_length_minus_the_gap(env, tmp_path):
+    path, cube = _cube_heap(env, tmp_path)
+    env.reset(options={"heap": path})
+    # Start 4 cm left of the centre: the 1 cm pusher's edge is 5 mm from the cube's face.
+    row, col = env.workspace.world_to_cell(np.array(-0.04), np.array(0.0))
+    obs, reward, terminated, truncated, info = env.step(Push(int(row), int(col), 0).as_array())
+    pos = env.data.xpos[env.scene.instances[cube].body_id]
+    assert pos[0] == pytest.approx(0.1 - 0.005, abs=0.012)
+    assert abs(pos[1]) < 0.01
+    assert info["change"] and info["changed_pixels"] > 300
+
+
+def test_a_push_in_empty_space_changes_nothing_and_costs_half_a_point(env, tmp_path):
+    path, cube = _cube_heap(env, tmp_path)
+    env.reset(options={"heap": path})
+    row, col = env.workspace.world_to_cell(np.array(-0.2), np.array(0.15))
+    obs, reward, *_, info = env.step(Push(int(row), int(col), 12).as_array())
+    assert info["changed_pixels"] == 0 and reward == -0.5
+
+
+def test_a_saved_heap_reloads_to_the_same_depth(env, tmp_path):
+    _, info = env.reset(seed=3)
+    doc = heap_document(env.scene, env.data, env.active, task="test")
+    save_heap(tmp_path / "h.json", doc)
+    for _ in range(2):
+        _, again = env.reset(options={"heap": tmp_path / "h.json"})
+        assert np.abs(again["depth_m"] - info["depth_m"]).max() < 1e-3
+    assert len(load_heap(tmp_path / "h.json", env.scene)) == len(env.active)
