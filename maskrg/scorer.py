@@ -142,11 +142,19 @@ class Scorer:
         self.confidence_threshold = confidence_threshold
         self.iou_threshold = iou_threshold
         self.last_ms = 0.0
+        self.last_prediction: Prediction | None = None
 
     def predict(self, depth_m: np.ndarray) -> Prediction:
         image = self.preprocessing.to_tensor(depth_m)
         pred, self.last_ms = timed_predict(self.model, image, self.device, self.precision)
+        self.last_prediction = pred
         return pred
+
+    def __call__(
+        self, depth_m: np.ndarray, gt_instance_ids: np.ndarray, n_objects: int
+    ) -> SegScore:
+        """The push environment's score function (the prediction stays in last_prediction)."""
+        return self.score(depth_m, gt_instance_ids, n_objects)[0]
 
     def score(
         self, depth_m: np.ndarray, gt_instance_ids: np.ndarray, n_objects: int

@@ -29,6 +29,7 @@ import numpy as np
 
 from datagen import physics
 from datagen.config import DatagenConfig
+from datagen.errors import SimulationError
 from datagen.generate import HeapWorker
 from datagen.objects import ObjectAsset
 from datagen.scene import PUSHER_HALF_LENGTH_M, PUSHER_PARK_M, PUSHER_RADIUS_M, activate, park_all
@@ -102,6 +103,7 @@ class PushEnv(gym.Env):
         # Seconds spent in the last step's phases (kept out of `info`, which must be
         # deterministic for a given seed and action).
         self.timings: dict[str, float] = {}
+        self.last_trace: PushTrace | None = None
 
     # ------------------------------------------------------------------ episode
 
@@ -127,6 +129,7 @@ class PushEnv(gym.Env):
         before_score = float(self._score.score)
         t0 = time.perf_counter()
         trace = self._execute(push)
+        self.last_trace = trace
         physics_s = time.perf_counter() - t0
         obs, info = self._observe()
         self.pushes += 1
@@ -148,6 +151,11 @@ class PushEnv(gym.Env):
 
     def close(self) -> None:
         self.worker.close()
+
+    @property
+    def last_score(self) -> Any:
+        """The scorer's result for the current state (SegScore for the Mask-RG scorer)."""
+        return self._score
 
     # ------------------------------------------------------------------ internals
 
@@ -233,6 +241,11 @@ class PushEnv(gym.Env):
         settled_steps, _ = physics.settle(
             self.scene, data, self.active, self.worker.params, self.worker.params.final_max_steps
         )
+        if not (np.all(np.isfinite(data.qpos)) and np.all(np.isfinite(data.qvel))):
+            raise SimulationError(
+                f"the simulation became unstable during {push} (non-finite state). Lower "
+                "env push_speed_m_s or datagen.timestep_s; reset the environment to go on."
+            )
         mujoco.mj_forward(model, data)
         return PushTrace(tuple(start), tuple(end), tip, steps + settled_steps)
 

@@ -4,9 +4,11 @@ from __future__ import annotations
 
 from types import SimpleNamespace
 
+import mujoco
 import numpy as np
 import pytest
 
+from datagen.scene import activate, park_all
 from pushdqn.actions import Push
 from pushdqn.env import EnvConfig, PushEnv
 from pushdqn.heaps import heap_document, load_heap, save_heap
@@ -35,9 +37,6 @@ def _cube_heap(env, tmp_path, xy=(0.0, 0.0)):
         for i, inst in enumerate(env.scene.instances)
         if env.scene.assets[inst.asset_index].name == "cube"
     )
-    from datagen.scene import activate, park_all
-    import mujoco
-
     park_all(env.scene, env.data)
     activate(env.scene, env.data, cube, np.array([*xy, 0.025]), np.array([1.0, 0, 0, 0]))
     mujoco.mj_forward(env.scene.model, env.data)
@@ -80,3 +79,13 @@ def test_a_saved_heap_reloads_to_the_same_depth(env, tmp_path):
         _, again = env.reset(options={"heap": tmp_path / "h.json"})
         assert np.abs(again["depth_m"] - info["depth_m"]).max() < 1e-3
     assert len(load_heap(tmp_path / "h.json", env.scene)) == len(env.active)
+
+
+def test_playing_a_baseline_writes_the_recording_the_figure_and_the_episode(env, tmp_path):
+    from pushdqn.baselines import HighestPointHeuristic
+    from pushdqn.play import play
+
+    records = play(env, HighestPointHeuristic(), tmp_path / "play", seed=5, max_pushes=2)
+    assert [r["step"] for r in records] == [0, 1, 2]
+    for name in ("recording.rrd", "before_after.png", "episode.jsonl"):
+        assert (tmp_path / "play" / name).stat().st_size > 0

@@ -1,0 +1,98 @@
+"""Make the fixed benchmark heaps (design section 10), deterministically:
+
+    Task 1: 28 objects of `parts` drawn from 15 of its 18 types (at most 4 of a type)
+    Task 2: 30 objects of `blocks` drawn from its 8 types
+
+    .venv/bin/python scripts/make_benchmark_heaps.py [--heaps 10] [--out data/benchmark]
+
+Heap i of a task is seeded by SeedSequence([task, i]) (a rejected attempt moves on to the next
+derived seed), settled with datagen's drop-and-settle and saved as JSON with object names, asset
+hashes and poses (pushdqn.heaps). The object sets are decomposed through the `objects` stage
+with the default (paper) settings, so the asset hashes are the ones `pipelines run objects`
+gives.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
+
+import numpy as np  # noqa: E402
+
+import datagen  # noqa: E402, F401  (GL backend before mujoco)
+from datagen import physics  # noqa: E402
+from datagen.generate import HeapWorker  # noqa: E402
+from datagen.objects import load_assets  # noqa: E402
+from pipelines import config as config_mod  # noqa: E402
+from pipelines import runner  # noqa: E402
+from pipelines.stages import STAGES  # noqa: E402
+from pushdqn.heaps import heap_document, save_heap  # noqa: E402
+
+TASKS = {
+    # task: (object set, objects per heap, types per heap)
+    1: ("parts", 28, 15),
+    2: ("blocks", 30, 8),
+}
+MAX_ATTEMPTS = 20
+
+
+def choose(worker: HeapWorker, n_objects: int, n_types: int, rng: np.random.Generator) -> list[int]:
+    """n_objects instances from n_types randomly chosen types, every chosen type at least once."""
+    scene = worker.scene
+    types = sorted(rng.choice(len(scene.assets), size=n_types, replace=False).tolist())
+    free = {k: scene.instances_of(k) for k in types}
+    chosen = [free[k].pop(0) for k in types]
+    while len(chosen) < n_objects:
+        left = [k for k in types if free[k]]
+        chosen.append(free[left[int(rng.integers(len(left)))]].pop(0))
+    rng.shuffle(chosen)
+    return chosen
+
+
+def make_task(task: int, heaps: int, out: Path, overrides: list[str]) -> None:
+    set_name, n_objects, n_types = TASKS[task]
+    cfg = config_mod.load_config("paper", overrides=[f"objects.set={set_name}", *overrides])
+    plan = runner.run_stage(STAGES, cfg, "objects")
+    worker = HeapWorker(load_assets(plan[-1].run_dir), cfg.datagen, seed=0)
+    try:
+        for i in range(heaps):
+            for attempt in range(MAX_ATTEMPTS):
+                rng = np.random.default_rng(np.random.SeedSequence([task, i, attempt]))
+                chosen = choose(worker, n_objects, n_types, rng)
+                result = physics.drop_and_settle(worker.scene, worker.data, chosen, worker.params, rng)
+                if result.ok:
+                    break
+            else:
+                raise SystemExit(f"task {task} heap {i}: no stable heap in {MAX_ATTEMPTS} attempts")
+            doc = heap_document(
+                worker.scene,
+                worker.data,
+                list(result.instances),
+                task=task,
+                object_set=set_name,
+                seed=[task, i, attempt],
+                types=len({worker.scene.instances[k].asset_index for k in result.instances}),
+            )
+            path = out / f"task{task}" / f"heap_{i:02d}.json"
+            save_heap(path, doc)
+            print(f"{path}: {doc['n_objects']} objects of {doc['types']} types (attempt {attempt})")
+    finally:
+        worker.close()
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--heaps", type=int, default=10)
+    parser.add_argument("--out", type=Path, default=Path("data/benchmark"))
+    parser.add_argument("--tasks", type=int, nargs="+", default=sorted(TASKS))
+    parser.add_argument("--set", action="append", default=[], help="config override (e.g. cache_root=...)")
+    args = parser.parse_args()
+    for task in args.tasks:
+        make_task(task, args.heaps, args.out, args.set)
+
+
+if __name__ == "__main__":
+    main()
