@@ -187,6 +187,53 @@ def _cmd_eval_maskrg(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_play(args: argparse.Namespace) -> int:
+    import dataclasses
+
+    from datagen.objects import load_assets
+    from maskrg.scorer import Scorer
+    from pushdqn.baselines import BASELINES
+    from pushdqn.env import EnvConfig, PushEnv
+    from pushdqn.play import play
+
+    heap = Path(args.heap) if args.heap else None
+    set_name = args.objects
+    if heap is not None:
+        set_name = json.loads(heap.read_text("utf-8")).get("object_set", set_name)
+    full = runner.replace_section(_load(args), "objects", set=set_name)
+    objects_dir = runner.run_stage(STAGES, full, "objects")[-1].run_dir
+    scorer = Scorer(Path(args.checkpoint), args.confidence, args.iou)
+    # The camera renders at the size the scorer was trained on.
+    datagen_cfg = dataclasses.replace(full.datagen, image_size=int(scorer.meta["native_size"]))
+    env = PushEnv(
+        load_assets(objects_dir),
+        datagen_cfg,
+        scorer,
+        EnvConfig(max_pushes=args.pushes, success_threshold=args.success),
+    )
+    try:
+        out = Path(args.out or f"data/play/{args.policy}_{heap.stem if heap else args.seed}")
+        records = play(
+            env,
+            BASELINES[args.policy],
+            out,
+            heap,
+            args.seed,
+            args.pushes,
+            last_prediction=lambda: scorer.last_prediction,
+        )
+    finally:
+        env.close()
+    last = records[-1]
+    print(
+        f"{len(records) - 1} pushes: M {records[0]['score']:.3f} -> {last['score']:.3f}, "
+        f"false negatives {records[0]['n_false_neg']} -> {last['n_false_neg']}"
+        + (" (success)" if last.get("success") else "")
+    )
+    print(f"wrote {out / 'recording.rrd'} (open with `rerun`), {out / 'before_after.png'}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="pipelines",
@@ -263,6 +310,27 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _add_config_args(p)
     p.set_defaults(func=_cmd_eval_maskrg)
+
+    p = sub.add_parser(
+        "play", help="run a pushing policy on a heap; rerun recording and before/after PNG"
+    )
+    p.add_argument(
+        "--policy", default="heuristic", choices=["heuristic", "random", "vpg-heuristic"]
+    )
+    p.add_argument("--checkpoint", required=True, help="Mask-RG checkpoint (the scorer)")
+    where = p.add_mutually_exclusive_group()
+    where.add_argument(
+        "--heap", default=None, help="a heap file (e.g. data/benchmark/task1/heap_00.json)"
+    )
+    where.add_argument("--seed", type=int, default=0, help="a random heap from this seed")
+    p.add_argument("--objects", default="parts", help="object set of a random heap (default parts)")
+    p.add_argument("--pushes", type=int, default=30, help="most pushes (default 30)")
+    p.add_argument("--confidence", type=float, default=0.85, help="scorer confidence threshold")
+    p.add_argument("--iou", type=float, default=0.85, help="scorer IoU threshold")
+    p.add_argument("--success", type=float, default=0.85, help="success when M exceeds this")
+    p.add_argument("--out", default=None, help="output folder (default data/play/<policy>_<heap>)")
+    _add_config_args(p)
+    p.set_defaults(func=_cmd_play)
 
     p = sub.add_parser("validate", help="check a dataset: COCO rules, RLEs, files, split counts")
     p.add_argument("dataset", help="dataset folder (holds dataset.json)")

@@ -1,0 +1,114 @@
+"""Push environment speed: seconds per push in physics, rendering (with the heightmaps) and the
+scorer, for a policy on benchmark heaps; the scorer's milliseconds per scene.
+
+    .venv/bin/python benchmarks/pushenv.py --checkpoint CKPT [--heaps data/benchmark/task1]
+        [--policy heuristic] [--pushes 10] [--episodes 2] [--out benchmarks/results/pushenv.json]
+
+Nothing is asserted; the figures go into the README.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
+
+import argparse  # noqa: E402
+import dataclasses  # noqa: E402
+import json  # noqa: E402
+import os  # noqa: E402
+import platform  # noqa: E402
+import statistics  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+import pipelines  # noqa: E402, F401  (triton before GL)
+from datagen.objects import load_assets  # noqa: E402
+from maskrg.scorer import Scorer, set_test_proposals  # noqa: E402
+from pipelines import config as config_mod  # noqa: E402
+from pipelines import runner  # noqa: E402
+from pipelines.stages import STAGES  # noqa: E402
+from pushdqn.baselines import BASELINES  # noqa: E402
+from pushdqn.env import EnvConfig, PushEnv  # noqa: E402
+
+
+def _summary(values: list[float]) -> dict:
+    return {
+        "mean": statistics.mean(values),
+        "median": statistics.median(values),
+        "max": max(values),
+        "n": len(values),
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--checkpoint", type=Path, required=True)
+    parser.add_argument("--heaps", type=Path, default=Path("data/benchmark/task1"))
+    parser.add_argument("--policy", default="heuristic", choices=sorted(BASELINES))
+    parser.add_argument("--pushes", type=int, default=10)
+    parser.add_argument("--episodes", type=int, default=2)
+    parser.add_argument("--confidence", type=float, default=0.85)
+    parser.add_argument("--iou", type=float, default=0.85)
+    parser.add_argument(
+        "--proposals", type=int, nargs=2, default=None, metavar=("PER_LEVEL", "KEPT")
+    )
+    parser.add_argument("--set", action="append", default=[], help="config override")
+    parser.add_argument("--out", type=Path, default=None)
+    args = parser.parse_args()
+
+    heaps = sorted(args.heaps.glob("heap_*.json"))[: args.episodes]
+    set_name = json.loads(heaps[0].read_text())["object_set"]
+    cfg = config_mod.load_config("paper", overrides=[f"objects.set={set_name}", *args.set])
+    objects_dir = runner.run_stage(STAGES, cfg, "objects")[-1].run_dir
+    scorer = Scorer(args.checkpoint, args.confidence, args.iou, proposals=args.proposals)
+    datagen_cfg = dataclasses.replace(cfg.datagen, image_size=int(scorer.meta["native_size"]))
+    env = PushEnv(load_assets(objects_dir), datagen_cfg, scorer, EnvConfig(max_pushes=args.pushes))
+    policy = BASELINES[args.policy]
+    phases: dict[str, list[float]] = {"physics_s": [], "render_s": [], "score_s": []}
+    scorer_ms, scores = [], []
+    try:
+        for episode, heap in enumerate(heaps):
+            rng = np.random.default_rng(episode)
+            obs, info = env.reset(options={"heap": heap})
+            scores.append([info["score"]])
+            for _ in range(args.pushes):
+                obs, reward, terminated, truncated, info = env.step(policy.act(obs, rng).as_array())
+                for key in phases:
+                    phases[key].append(env.timings[key])
+                scorer_ms.append(scorer.last_ms)
+                scores[-1].append(info["score"])
+                if terminated or truncated:
+                    break
+    finally:
+        env.close()
+    per_push = [sum(v) for v in zip(*phases.values(), strict=True)]
+    report = {
+        "machine": {
+            "cpus": os.cpu_count(),
+            "processor": platform.processor() or platform.machine(),
+        },
+        "checkpoint": str(args.checkpoint),
+        "model": scorer.meta["model_config"]["backbone"],
+        "camera_px": datagen_cfg.image_size,
+        "proposals": args.proposals or "checkpoint's",
+        "policy": args.policy,
+        "heaps": [str(h) for h in heaps],
+        "seconds_per_push": {
+            **{k: _summary(v) for k, v in phases.items()},
+            "total": _summary(per_push),
+        },
+        "scorer_ms_per_scene": _summary(scorer_ms),
+        "pushes_per_hour": 3600.0 / statistics.mean(per_push),
+        "scores": scores,
+    }
+    text = json.dumps(report, indent=2)
+    print(text)
+    if args.out:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(text + "\n")
+
+
+if __name__ == "__main__":
+    main()
