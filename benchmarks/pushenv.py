@@ -25,7 +25,7 @@ import numpy as np  # noqa: E402
 
 import pipelines  # noqa: E402, F401  (triton before GL)
 from datagen.objects import load_assets  # noqa: E402
-from maskrg.scorer import Scorer, set_test_proposals  # noqa: E402
+from maskrg.scorer import Scorer  # noqa: E402
 from pipelines import config as config_mod  # noqa: E402
 from pipelines import runner  # noqa: E402
 from pipelines.stages import STAGES  # noqa: E402
