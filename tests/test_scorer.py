@@ -121,3 +121,36 @@ def test_iou_matrix_against_the_definition():
 def test_matching_uses_each_side_once():
     ious = np.array([[0.9, 0.6], [0.95, 0.2], [0.1, 0.7]])
     assert sorted(match_one_to_one(ious, 0.5)) == [(1, 0), (2, 1)]
+
+
+def test_the_scorer_runs_a_checkpoint_on_a_depth_image(tmp_path):
+    from dataclasses import replace
+
+    from maskrg.checkpoint import model_meta, save_checkpoint
+    from maskrg.config import ModelConfig
+    from maskrg.data import Preprocessing
+    from maskrg.model import build_model
+    from maskrg.scorer import Scorer
+
+    cfg = replace(
+        ModelConfig(),
+        backbone="resnet18_fpn",
+        rpn_pre_nms_top_n_test=50,
+        rpn_post_nms_top_n_test=50,
+        mask_head_layers=1,
+    )
+    model = build_model(cfg, 64)
+    save_checkpoint(
+        tmp_path / "m.pt",
+        {**model_meta(cfg, 64, Preprocessing(0.45, 0.8)), "model": model.state_dict()},
+    )
+    ids = np.zeros((64, 64), np.int32)
+    ids[10:30, 10:30] = 1
+    depth = np.where(ids > 0, 0.70, 0.75).astype(np.float32)
+    # An untrained model is never 99.9% sure: nothing counts, every object is a false negative.
+    scorer = Scorer(
+        tmp_path / "m.pt", confidence_threshold=0.999, iou_threshold=0.85, precision="fp32"
+    )
+    s = scorer(depth, ids, n_objects=2)
+    assert (s.n_true, s.n_false_neg) == (0, 2) and s.score == pytest.approx(-0.04)
+    assert scorer.last_ms > 0 and scorer.last_prediction is not None
