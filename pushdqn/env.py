@@ -152,6 +152,36 @@ class PushEnv(gym.Env):
     def close(self) -> None:
         self.worker.close()
 
+    def get_state(self) -> dict:
+        """Everything to continue this episode exactly: the full MuJoCo integration state
+        (warm starts included), the heap's instances and the push count."""
+        model, data = self.scene.model, self.data
+        spec = mujoco.mjtState.mjSTATE_INTEGRATION
+        state = np.empty(mujoco.mj_stateSize(model, spec))
+        mujoco.mj_getState(model, data, state, spec)
+        return {"mujoco": state, "active": list(self.active), "pushes": self.pushes}
+
+    def set_state(self, state: dict) -> tuple[dict[str, np.ndarray], dict]:
+        """Restore a get_state() snapshot; returns the observation and info of that state."""
+        from datagen.scene import pose_of
+
+        park_all(self.scene, self.data)
+        mujoco.mj_setState(
+            self.scene.model, self.data, state["mujoco"], mujoco.mjtState.mjSTATE_INTEGRATION
+        )
+        self.active = list(state["active"])
+        for index in self.active:  # collisions and gravity back on, poses untouched
+            pos, quat = pose_of(self.scene, self.data, index)
+            vel = self.data.qvel[self.scene.instances[index].qvel_adr :][:6].copy()
+            activate(self.scene, self.data, index, pos, quat)
+            self.data.qvel[self.scene.instances[index].qvel_adr :][:6] = vel
+        mujoco.mj_setState(
+            self.scene.model, self.data, state["mujoco"], mujoco.mjtState.mjSTATE_INTEGRATION
+        )
+        mujoco.mj_forward(self.scene.model, self.data)
+        self.pushes = int(state["pushes"])
+        return self._observe()
+
     @property
     def last_score(self) -> Any:
         """The scorer's result for the current state (SegScore for the Mask-RG scorer)."""

@@ -89,3 +89,18 @@ def test_playing_a_baseline_writes_the_recording_the_figure_and_the_episode(env,
     assert [r["step"] for r in records] == [0, 1, 2]
     for name in ("recording.rrd", "before_after.png", "episode.jsonl"):
         assert (tmp_path / "play" / name).stat().st_size > 0
+
+
+def test_an_episode_restored_from_its_state_continues_identically(env):
+    from pushdqn.baselines import RandomPush
+
+    env.reset(seed=11)
+    rng = np.random.default_rng(0)
+    obs, *_ = env.step(RandomPush().act({"height_m": env._obs["height_m"]}, rng).as_array())
+    state = env.get_state()
+    push = RandomPush().act(obs, np.random.default_rng(1)).as_array()
+    first = env.step(push)[0]["height_m"]
+    restored, _ = env.set_state(state)
+    assert np.array_equal(restored["height_m"], obs["height_m"])
+    second = env.step(push)[0]["height_m"]
+    assert np.array_equal(first, second)
