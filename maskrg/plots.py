@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import os
 from pathlib import Path
 
@@ -12,11 +11,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-
-def _read_jsonl(path: Path) -> list[dict]:
-    if not Path(path).is_file():
-        return []
-    return [json.loads(line) for line in Path(path).read_text("utf-8").splitlines() if line.strip()]
+from maskrg.runlog import read_jsonl  # noqa: E402
 
 
 def save_figure(fig, path: Path) -> None:
@@ -40,7 +35,7 @@ def moving_average(values: np.ndarray, window: int) -> np.ndarray:
 
 def plot_training_curves(train_log: Path, val_log: Path, out_png: Path) -> None:
     """Total and per-head losses (smoothed) and validation segm / bbox AP per epoch."""
-    train, val = _read_jsonl(train_log), _read_jsonl(val_log)
+    train, val = read_jsonl(train_log), read_jsonl(val_log)
     fig, (ax_loss, ax_ap) = plt.subplots(1, 2, figsize=(11, 4))
     if train:
         its = np.array([r["iteration"] for r in train])

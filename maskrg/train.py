@@ -18,7 +18,6 @@ from __future__ import annotations
 import json
 import logging
 import math
-import os
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
@@ -34,6 +33,7 @@ from maskrg.errors import TrainingError
 from maskrg.inference import coco_results, predict
 from maskrg.model import autocast, build_model, resolve_device, resolve_precision, set_threads
 from maskrg.plots import plot_training_curves
+from maskrg.runlog import append_jsonl, cut_jsonl
 
 CHECKPOINT_DIR = "checkpoints"
 TRAIN_LOG = "train_log.jsonl"
@@ -73,25 +73,6 @@ def make_optimizer(model: torch.nn.Module, cfg: MaskRGConfig) -> torch.optim.Opt
 def _worker_init(_: int) -> None:
     # Loader workers decode PNGs and RLEs; one thread each leaves the cores to the training.
     torch.set_num_threads(1)
-
-
-def _cut_log(path: Path, iteration: int) -> None:
-    """Drop log lines written after the checkpoint we resume from (they will be redone)."""
-    if not path.is_file():
-        return
-    kept = [
-        line
-        for line in path.read_text("utf-8").splitlines()
-        if line.strip() and json.loads(line)["iteration"] <= iteration
-    ]
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text("".join(line + "\n" for line in kept), "utf-8")
-    os.replace(tmp, path)
-
-
-def _append(path: Path, record: dict) -> None:
-    with path.open("a", encoding="utf-8") as f:
-        f.write(json.dumps(record) + "\n")
 
 
 def _check_finite(losses: dict[str, torch.Tensor], iteration: int, epoch: int) -> None:
@@ -177,7 +158,7 @@ def train(
             torch.cuda.set_rng_state(state["rng"]["cuda"], device)
         log.info("resuming from %s at iteration %d/%d", last_path, iteration, total_iters)
     for name in (TRAIN_LOG, VAL_LOG):
-        _cut_log(run_dir / name, iteration)
+        cut_jsonl(run_dir / name, iteration)
     if iteration >= total_iters:
         log.info("training already finished (%d iterations)", iteration)
         return TrainResult(iteration, best["value"], best["iteration"], last_path, best_path)
@@ -270,13 +251,13 @@ def train(
                 _hms(eta_s),
             )
             window_start, window_images = time.perf_counter(), 0
-        _append(run_dir / TRAIN_LOG, record)
+        append_jsonl(run_dir / TRAIN_LOG, record)
         progress(iteration, total_iters)
 
         epoch_end = iteration % per_epoch == 0
         if epoch_end and ((epoch + 1) % cfg.val_every_epochs == 0 or iteration == total_iters):
             stats = validate(model, val_set, device, precision)
-            _append(run_dir / VAL_LOG, {"iteration": iteration, "epoch": epoch, **stats})
+            append_jsonl(run_dir / VAL_LOG, {"iteration": iteration, "epoch": epoch, **stats})
             log.info(
                 "validation after epoch %d: segm AP %.3f AR %.3f, bbox AP %.3f",
                 epoch,

@@ -24,6 +24,7 @@ import tomli_w
 from datagen.config import DatagenConfig, ObjectsConfig
 from maskrg.config import MaskRGConfig, MaskRGEvalConfig
 from pipelines.errors import ConfigError
+from pushdqn.config import PushDQNConfig
 
 PRESET_DIR = Path(__file__).parent / "presets"
 DEFAULT_PRESET = "paper"
@@ -42,6 +43,7 @@ class Config:
     datagen: DatagenConfig = field(default_factory=DatagenConfig)
     maskrg: MaskRGConfig = field(default_factory=MaskRGConfig)
     maskrg_eval: MaskRGEvalConfig = field(default_factory=MaskRGEvalConfig)
+    pushdqn: PushDQNConfig = field(default_factory=PushDQNConfig)
 
 
 # --------------------------------------------------------------------------- conversion

@@ -12,6 +12,11 @@ def _objects_of_datagen(config: Any) -> Any:
     return replace_section(config, "objects", set=config.datagen.objects)
 
 
+def _objects_of_pushdqn(config: Any) -> Any:
+    # The training heaps' object set; train-maskrg keeps the dataset's.
+    return replace_section(config, "objects", set=config.pushdqn.objects)
+
+
 def _objects_inputs(config: Any) -> dict[str, Any]:
     from datagen.objects import set_input_hashes
 
@@ -76,6 +81,16 @@ STAGES = StageRegistry(
             name="train-pushdqn",
             description="train the pushing Deep Q-Network with the Mask-RG reward",
             upstream=("train-maskrg", "objects"),
+            config_keys=("seed", "datagen", "pushdqn"),
+            unfingerprinted=(
+                "pushdqn.threads",
+                "pushdqn.checkpoint_every",
+                "pushdqn.plot_every",
+                "datagen.workers",
+            ),
+            code_packages=("pushdqn", "datagen", "maskrg"),
+            entry="pushdqn.stage:run_train",
+            upstream_config=_objects_of_pushdqn,
         ),
         Stage(
             name="eval-pushdqn",

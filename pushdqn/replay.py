@@ -84,6 +84,9 @@ class PrioritizedReplay:
         self.priorities = np.zeros(0)
         self.next_state_id = 0
         self._refs: dict[int, int] = {}  # state id -> transitions using it
+        # States no transition uses any more. Deleted only by collect_garbage() after a
+        # checkpoint: a run resumed from the previous checkpoint may still need them.
+        self.garbage: list[int] = []
 
     def __len__(self) -> int:
         return len(self.transitions)
@@ -107,7 +110,12 @@ class PrioritizedReplay:
                 self._refs[state_id] -= 1
                 if not self._refs[state_id]:
                     del self._refs[state_id]
-                    self.store.delete(state_id)
+                    self.garbage.append(state_id)
+
+    def collect_garbage(self) -> None:
+        for state_id in self.garbage:
+            self.store.delete(state_id)
+        self.garbage = []
 
     def probabilities(self) -> np.ndarray:
         p = self.priorities**self.alpha
@@ -131,6 +139,7 @@ class PrioritizedReplay:
             "priorities": self.priorities.copy(),
             "next_state_id": self.next_state_id,
             "capacity": self.capacity,
+            "garbage": list(self.garbage),
         }
 
     def load_state_dict(self, state: dict) -> None:
@@ -139,6 +148,7 @@ class PrioritizedReplay:
         ]
         self.priorities = np.asarray(state["priorities"], float)
         self.next_state_id = int(state["next_state_id"])
+        self.garbage = list(state.get("garbage", []))
         self._refs = {}
         for t in self.transitions:
             for state_id in (t.state, t.next_state):

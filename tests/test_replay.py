@@ -35,6 +35,8 @@ def test_the_buffer_is_bounded_and_deletes_states_nobody_uses(tmp_path):
     replay = PrioritizedReplay(StateStore(tmp_path), capacity=5)
     ids = _fill(replay, 12, np.random.default_rng(1))
     assert len(replay) == 5
+    assert len(list(tmp_path.glob("*.npz"))) == 13  # nothing deleted before a checkpoint
+    replay.collect_garbage()
     assert [t.reward for t in replay.transitions] == [7.0, 8.0, 9.0, 10.0, 11.0]
     on_disk = sorted(int(p.stem) for p in tmp_path.glob("*.npz"))
     assert on_disk == ids[7:]  # the 5 transitions' 6 states

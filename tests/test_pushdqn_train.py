@@ -1,0 +1,111 @@
+"""Push-DQN training: a few iterations run and log; a stopped run resumes with the very actions
+and losses of an uninterrupted one; updates on a fixed batch reduce the loss."""
+
+from __future__ import annotations
+
+import json
+import logging
+from dataclasses import replace
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+import torch
+
+from pushdqn.config import PushDQNConfig
+from pushdqn.env import EnvConfig, PushEnv
+from pushdqn.policy import PushQNet
+from pushdqn.replay import PrioritizedReplay, StateStore, Transition
+from pushdqn.train import Learner, epsilon_at, train
+from tests.conftest import tiny_datagen_config
+
+LOG = logging.getLogger("test")
+CFG = PushDQNConfig(
+    iterations=6,
+    trunk="light",
+    min_objects=4,
+    max_objects=6,
+    max_pushes=4,
+    lr=1e-3,
+    replay_batch=2,
+    checkpoint_every=3,
+    plot_every=3,
+    threads=2,
+    precision="fp32",
+)
+
+
+def _oracle(depth_m, instance_ids, n_objects):
+    # A stand-in scorer: the fraction of objects visible, so pushes change M.
+    visible = len(np.unique(instance_ids[instance_ids > 0]))
+    return SimpleNamespace(
+        score=visible / n_objects - 0.5, n_true=visible, n_false_neg=n_objects - visible
+    )
+
+
+@pytest.fixture(scope="module")
+def env(blocks_assets):
+    e = PushEnv(
+        blocks_assets,
+        tiny_datagen_config(image_size=192),
+        _oracle,
+        EnvConfig(min_objects=4, max_objects=6, max_pushes=4, success_threshold=0.6),
+    )
+    yield e
+    e.close()
+
+
+def _log(run_dir: Path) -> list[dict]:
+    return [json.loads(line) for line in (run_dir / "iterations.jsonl").read_text().splitlines()]
+
+
+def test_epsilon_decays_from_one_half_to_one_tenth():
+    assert epsilon_at(0, CFG) == 0.5
+    assert epsilon_at(1000, CFG) == pytest.approx(0.5 * 0.9998**1000)
+    assert epsilon_at(100_000, CFG) == 0.1
+
+
+def test_stopped_training_resumes_with_the_same_actions_and_losses(env, tmp_path):
+    full = train(env, tmp_path / "full", CFG, seed=0, log=LOG)
+    assert full["iterations"] == 6
+    train(env, tmp_path / "resumed", CFG, seed=0, log=LOG, stop_after=3)
+    train(env, tmp_path / "resumed", CFG, seed=0, log=LOG)
+    a, b = _log(tmp_path / "full"), _log(tmp_path / "resumed")
+    assert [r["iteration"] for r in b] == list(range(1, 7))
+    assert [r["action"] for r in a] == [r["action"] for r in b]
+    assert [r["loss"] for r in a] == [r["loss"] for r in b]
+    assert all(np.isfinite(r["loss"]) for r in a)
+    assert (tmp_path / "full" / "failure_rate.png").is_file()
+
+
+def test_updates_on_a_fixed_batch_reduce_the_loss(tmp_path):
+    torch.manual_seed(0)
+    store = StateStore(tmp_path)
+    rng = np.random.default_rng(0)
+    replay = PrioritizedReplay(store, 10)
+    ids = [
+        replay.add_state(
+            rng.integers(0, 255, (64, 64, 3), dtype=np.uint8),
+            rng.uniform(0, 0.05, (64, 64)).astype(np.float32),
+        )
+        for _ in range(3)
+    ]
+    batch = [
+        Transition(ids[0], (3, 10, 20), 1.0, ids[1], True),
+        Transition(ids[1], (9, 40, 5), -0.5, ids[2], True),
+    ]
+    net = PushQNet("light")
+    cfg = replace(CFG, lr=1e-2)
+    learner = Learner(
+        net,
+        None,
+        torch.optim.SGD(net.parameters(), lr=1e-2, momentum=0.9),
+        cfg,
+        torch.device("cpu"),
+        "fp32",
+    )
+    losses = [learner.update(batch, np.ones(2), store)[0] for _ in range(25)]
+    assert np.mean(losses[-3:]) < 0.2 * np.mean(losses[:3])
+    replay.update_priorities(np.array([0]), np.array([2.0]))
+    assert replay.priorities[0] == pytest.approx(2.001)
