@@ -107,5 +107,9 @@ def test_updates_on_a_fixed_batch_reduce_the_loss(tmp_path):
     )
     losses = [learner.update(batch, np.ones(2), store)[0] for _ in range(25)]
     assert np.mean(losses[-3:]) < 0.2 * np.mean(losses[:3])
-    replay.update_priorities(np.array([0]), np.array([2.0]))
-    assert replay.priorities[0] == pytest.approx(2.001)
+    # The TD errors become the transitions' priorities.
+    for t in batch:
+        replay.add(t)
+    _, td = learner.update(batch, np.ones(2), store)
+    replay.update_priorities(np.array([0, 1]), td)
+    assert replay.priorities == pytest.approx(np.abs(td) + replay.epsilon)
