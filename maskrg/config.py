@@ -111,7 +111,9 @@ class MaskRGConfig:
         500, "save last.pt every N iterations (and at every epoch end); resume starts there"
     )
     log_every_iters: int = _help(20, "progress line (loss, images/s, ETA) every N iterations")
-    loader_workers: int = _help(1, "data-loading processes (0: load in the training process)")
+    loader_workers: int = _help(
+        2, "data-loading processes (0: load in the training process); ~80 images/s with 2 here"
+    )
     threads: int = _help(0, "torch intra-op threads (0: one per CPU core)")
     device: str = _help("auto", "auto (cuda when available, else cpu), cpu, or cuda[:N]")
 

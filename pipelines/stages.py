@@ -27,7 +27,7 @@ def _objects_inputs(config: Any) -> dict[str, Any]:
 # fingerprinted themselves), errors (messages), plots (curves.png) and stage (a thin wrapper that
 # also holds the evaluation's entry point).
 TRAIN_MASKRG_MODULES = tuple(
-    f"maskrg.{m}" for m in ("checkpoint", "cocoeval", "data", "inference", "model", "train")
+    f"maskrg.{m}" for m in ("checkpoint", "cocoeval", "data", "inference", "model", "runlog", "train")
 )
 
 STAGES = StageRegistry(

@@ -15,7 +15,7 @@ from pipelines import cache, cli, runner
 from pipelines.config import load_config
 from pipelines.stages import STAGES
 
-BUILT = {"objects", "datagen", "train-maskrg", "eval-maskrg"}
+BUILT = {"objects", "datagen", "train-maskrg", "eval-maskrg", "train-pushdqn"}
 
 
 @pytest.fixture(autouse=True)
@@ -77,7 +77,7 @@ def test_config_all_round_trips(tmp_path, capsys):
 
 
 def test_config_of_unbuilt_stage(capsys):
-    assert cli.main(["config", "train-pushdqn"]) == 0
+    assert cli.main(["config", "eval-pushdqn"]) == 0
     assert "no config section yet" in capsys.readouterr().out
 
 
@@ -105,15 +105,15 @@ def test_status_text_shows_partial_progress(tmp_path, capsys):
     assert "(3/9 objects)" in lines["objects"]
     assert lines["datagen"].split()[1] == "missing"
     assert lines["train-maskrg"].split()[1] == "missing"
-    assert lines["train-pushdqn"].split()[1:3] == ["not", "built"]
+    assert lines["eval-pushdqn"].split()[1:3] == ["not", "built"]
 
 
 def test_run_unbuilt_stage_is_an_expected_error(tmp_path, capsys):
-    assert cli.main(["run", "train-pushdqn", "--set", f"run_root={runs(tmp_path)}"]) == 2
+    assert cli.main(["run", "eval-pushdqn", "--set", f"run_root={runs(tmp_path)}"]) == 2
     captured = capsys.readouterr()
     assert captured.out == ""
     err = captured.err.strip()
-    assert err.startswith("error: stage 'train-pushdqn' is not built yet")
+    assert err.startswith("error: stage 'eval-pushdqn' is not built yet")
     assert "\n\n" not in err and "Traceback" not in err
     assert list(tmp_path.iterdir()) == []
 
@@ -159,7 +159,7 @@ def test_complete_stages_are_skipped(tmp_path, capsys):
 
 def test_console_script_module_runs(tmp_path):
     result = subprocess.run(
-        [sys.executable, "-m", "pipelines.cli", "run", "train-pushdqn"],
+        [sys.executable, "-m", "pipelines.cli", "run", "eval-pushdqn"],
         capture_output=True,
         text=True,
         cwd=tmp_path,
@@ -167,6 +167,6 @@ def test_console_script_module_runs(tmp_path):
     )
     assert result.returncode == 2
     # Checked before any upstream stage runs: nothing is written.
-    assert result.stderr.startswith("error: stage 'train-pushdqn' is not built yet")
+    assert result.stderr.startswith("error: stage 'eval-pushdqn' is not built yet")
     assert "Traceback" not in result.stderr
     assert list(tmp_path.iterdir()) == []

@@ -197,7 +197,7 @@ def test_unknown_stage_lists_stages(tmp_path):
         run_stage(STAGES, smoke(tmp_path), "nope", echo=lambda line: None)
 
 
-@pytest.mark.parametrize("name", ["train-pushdqn", "eval-pushdqn"])
+@pytest.mark.parametrize("name", ["eval-pushdqn"])
 def test_unbuilt_stage_runs_nothing(tmp_path, name):
     lines: list[str] = []
     with pytest.raises(StageError, match="not built yet"):
