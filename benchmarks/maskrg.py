@@ -37,6 +37,7 @@ from maskrg.data import Augment, DepthCocoDataset, EpochBatches, Preprocessing, 
 from maskrg.inference import prepare_for_inference, timed_predict
 from maskrg.model import autocast, build_model, set_score_threshold
 from maskrg.scorer import set_test_proposals
+from pipelines.cache import write_json_atomic
 
 
 def _machine() -> dict:
@@ -211,11 +212,9 @@ def main() -> None:
         }
     if args.eval_dir:
         report["quality"] = trained_quality(args.eval_dir)
-    text = json.dumps(report, indent=2)
-    print(text)
+    print(json.dumps(report, indent=2))
     if args.out:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(text + "\n")
+        write_json_atomic(args.out, report)
 
 
 if __name__ == "__main__":

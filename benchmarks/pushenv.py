@@ -28,6 +28,7 @@ from datagen.objects import load_assets  # noqa: E402
 from maskrg.scorer import Scorer  # noqa: E402
 from pipelines import config as config_mod  # noqa: E402
 from pipelines import runner  # noqa: E402
+from pipelines.cache import write_json_atomic  # noqa: E402
 from pipelines.stages import STAGES  # noqa: E402
 from pushdqn.baselines import BASELINES  # noqa: E402
 from pushdqn.env import EnvConfig, PushEnv  # noqa: E402
@@ -103,11 +104,9 @@ def main() -> None:
         "pushes_per_hour": 3600.0 / statistics.mean(per_push),
         "scores": scores,
     }
-    text = json.dumps(report, indent=2)
-    print(text)
+    print(json.dumps(report, indent=2))
     if args.out:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(text + "\n")
+        write_json_atomic(args.out, report)
 
 
 if __name__ == "__main__":
