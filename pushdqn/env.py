@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -79,7 +79,7 @@ class PushEnv(gym.Env):
         cfg: EnvConfig = EnvConfig(),
     ) -> None:
         self.cfg = cfg
-        heap_cfg = _with_object_range(datagen_cfg, cfg.min_objects, cfg.max_objects)
+        heap_cfg = replace(datagen_cfg, min_objects=cfg.min_objects, max_objects=cfg.max_objects)
         self.worker = HeapWorker(assets, heap_cfg, seed=0, pusher=True)
         self.scene, self.data = self.worker.scene, self.worker.data
         self.score_fn = score_fn
@@ -278,9 +278,3 @@ class PushEnv(gym.Env):
             )
         mujoco.mj_forward(model, data)
         return PushTrace(tuple(start), tuple(end), tip, steps + settled_steps)
-
-
-def _with_object_range(cfg: DatagenConfig, lo: int, hi: int) -> DatagenConfig:
-    from dataclasses import replace
-
-    return replace(cfg, min_objects=lo, max_objects=hi)

@@ -50,9 +50,10 @@ def rotate(images: torch.Tensor, directions: Sequence[int], inverse: bool = Fals
         # The inverse of a rotation is its transpose.
         thetas = torch.cat([thetas[:, :, :2].transpose(1, 2), thetas[:, :, 2:]], dim=2)
     grid = F.affine_grid(thetas, list(images.shape), align_corners=False)
+    # Resampled in float32 whatever the input's dtype (bf16 under autocast).
     return F.grid_sample(
         images.float(),
-        grid.to(images.dtype),
+        grid,
         mode="bilinear",
         padding_mode="zeros",
         align_corners=False,

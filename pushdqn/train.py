@@ -89,9 +89,11 @@ class Learner:
         if t.terminal:
             return q_target(t.reward, 0.0, True, self.cfg.gamma)
         colour, height = store.load(t.next_state)
-        best = greedy_push(self.q_map(colour, height))
-        evaluator = self.target if self.target is not None else self.net
-        next_q = float(self.q_map(colour, height, evaluator)[best.direction, best.row, best.col])
+        q = self.q_map(colour, height)
+        best = greedy_push(q)
+        if self.target is not None:  # double DQN: the target network evaluates the online choice
+            q = self.q_map(colour, height, self.target)
+        next_q = float(q[best.direction, best.row, best.col])
         return q_target(t.reward, next_q, False, self.cfg.gamma)
 
     def update(
