@@ -27,7 +27,36 @@ def _objects_inputs(config: Any) -> dict[str, Any]:
 # fingerprinted themselves), errors (messages), plots (curves.png) and stage (a thin wrapper that
 # also holds the evaluation's entry point).
 TRAIN_MASKRG_MODULES = tuple(
-    f"maskrg.{m}" for m in ("checkpoint", "cocoeval", "data", "inference", "model", "runlog", "train")
+    f"maskrg.{m}"
+    for m in ("checkpoint", "cocoeval", "data", "inference", "model", "runlog", "train")
+)
+
+# What Push-DQN training computes with: the environment, the network, replay and the loop, the
+# frozen scorer's inference path, and all of datagen (the heaps and their physics). Left out on
+# purpose: errors, plots (failure_rate.png), play and the benchmark, so building the evaluation
+# does not throw away a trained Q-network.
+TRAIN_PUSHDQN_MODULES = (
+    tuple(
+        f"pushdqn.{m}"
+        for m in (
+            "actions",
+            "baselines",
+            "config",
+            "env",
+            "heaps",
+            "heightmap",
+            "policy",
+            "replay",
+            "reward",
+            "stage",
+            "train",
+        )
+    )
+    + tuple(
+        f"maskrg.{m}"
+        for m in ("checkpoint", "config", "data", "inference", "model", "runlog", "scorer")
+    )
+    + ("datagen",)
 )
 
 STAGES = StageRegistry(
@@ -88,7 +117,7 @@ STAGES = StageRegistry(
                 "pushdqn.plot_every",
                 "datagen.workers",
             ),
-            code_packages=("pushdqn", "datagen", "maskrg"),
+            code_packages=TRAIN_PUSHDQN_MODULES,
             entry="pushdqn.stage:run_train",
             upstream_config=_objects_of_pushdqn,
         ),

@@ -540,3 +540,24 @@ def test_train_maskrg_fingerprints_every_module_training_imports():
         imported - exempt - set(TRAIN_MASKRG_MODULES)
     )
     assert "maskrg.evaluate" not in TRAIN_MASKRG_MODULES
+
+
+def test_train_pushdqn_fingerprints_every_module_training_imports():
+    import subprocess
+    import sys
+
+    from pipelines.stages import TRAIN_PUSHDQN_MODULES
+
+    # Left out on purpose (see pipelines/stages.py): they cannot change what training computes.
+    exempt = {"maskrg", "maskrg.errors", "pushdqn", "pushdqn.plots"}
+    code = (
+        "import sys, pushdqn.stage, pushdqn.train, maskrg.scorer, pushdqn.heaps; "
+        "print(' '.join(m for m in sys.modules if m.split('.')[0] in ('maskrg', 'pushdqn')))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    imported = set(out.stdout.split())
+    assert imported - exempt <= set(TRAIN_PUSHDQN_MODULES), (
+        imported - exempt - set(TRAIN_PUSHDQN_MODULES)
+    )
+    assert "datagen" in TRAIN_PUSHDQN_MODULES
+    assert not {"pushdqn.play", "pushdqn.benchmark", "maskrg.evaluate"} & set(TRAIN_PUSHDQN_MODULES)
