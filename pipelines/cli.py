@@ -25,8 +25,10 @@ EXIT_INTERRUPTED = 130
 def _expected_errors() -> tuple[type[BaseException], ...]:
     from datagen.errors import DatagenError
     from maskrg.errors import MaskRGError
+    from pushdqn.benchmark import BenchmarkError
+    from pushdqn.heaps import HeapError
 
-    return (PipelineError, DatagenError, MaskRGError)
+    return (PipelineError, DatagenError, MaskRGError, BenchmarkError, HeapError)
 
 
 def _add_config_args(parser: argparse.ArgumentParser) -> None:
@@ -192,10 +194,11 @@ def _cmd_play(args: argparse.Namespace) -> int:
 
     from datagen.objects import load_assets
     from maskrg.scorer import Scorer
-    from pushdqn.baselines import BASELINES
+    from pushdqn.benchmark import make_policy, policy_spec
     from pushdqn.env import EnvConfig, PushEnv
     from pushdqn.play import play
 
+    spec = policy_spec(args.policy)  # a bad policy fails before anything is built
     heap = Path(args.heap) if args.heap else None
     set_name = args.objects
     if heap is not None:
@@ -212,10 +215,10 @@ def _cmd_play(args: argparse.Namespace) -> int:
         EnvConfig(max_pushes=args.pushes, success_threshold=args.success),
     )
     try:
-        out = Path(args.out or f"data/play/{args.policy}_{heap.stem if heap else args.seed}")
+        out = Path(args.out or f"data/play/{spec.slug}_{heap.stem if heap else args.seed}")
         records = play(
             env,
-            BASELINES[args.policy],
+            make_policy(spec),
             out,
             heap,
             args.seed,
@@ -231,6 +234,23 @@ def _cmd_play(args: argparse.Namespace) -> int:
         + (" (success)" if last.get("success") else "")
     )
     print(f"wrote {out / 'recording.rrd'} (open with `rerun`), {out / 'before_after.png'}")
+    return 0
+
+
+def _cmd_eval_pushdqn(args: argparse.Namespace) -> int:
+    from pipelines.evaluation import log_table, run_benchmark
+    from pushdqn.benchmark import policy_spec
+
+    config = _load(args)
+    # 'dqn' alone means the train-pushdqn run's network, which only the stage knows.
+    policies = tuple(args.policy) or tuple(p for p in config.pushdqn_eval.policies if p != "dqn")
+    config = runner.replace_section(config, "pushdqn_eval", policies=policies)
+    names = "+".join(policy_spec(p).slug for p in policies)
+    out = Path(args.out or f"data/eval/pushdqn_{names}")
+    out.mkdir(parents=True, exist_ok=True)
+    log = logging.getLogger("eval-pushdqn")
+    summary = run_benchmark(config, Path(args.checkpoint), None, out, log)
+    log_table(log, summary, out)
     return 0
 
 
@@ -312,10 +332,34 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_eval_maskrg)
 
     p = sub.add_parser(
+        "eval-pushdqn",
+        help="the Table I benchmark of any pushing policy with any Mask-RG scorer",
+        description="Run Algorithm 1 on the benchmark heaps for each --policy and write table1.md, "
+        "the Fig. 4-6 PNGs and per-episode records. Settings come from [pushdqn_eval] (--set "
+        'pushdqn_eval.cells=["task1:2"], --set pushdqn_eval.episodes=10, ...). An interrupted '
+        "run resumes when started again with the same --out.",
+    )
+    p.add_argument(
+        "--policy",
+        action="append",
+        default=[],
+        help="heuristic, random, vpg-heuristic or dqn:CHECKPOINT (repeatable; default: "
+        "pushdqn_eval.policies without 'dqn')",
+    )
+    p.add_argument("--checkpoint", required=True, help="Mask-RG checkpoint (the scorer)")
+    p.add_argument(
+        "--out", default=None, help="report folder (default data/eval/pushdqn_<policies>)"
+    )
+    _add_config_args(p)
+    p.set_defaults(func=_cmd_eval_pushdqn)
+
+    p = sub.add_parser(
         "play", help="run a pushing policy on a heap; rerun recording and before/after PNG"
     )
     p.add_argument(
-        "--policy", default="heuristic", choices=["heuristic", "random", "vpg-heuristic"]
+        "--policy",
+        default="heuristic",
+        help="heuristic, random, vpg-heuristic or dqn:CHECKPOINT (a train-pushdqn last.pt)",
     )
     p.add_argument("--checkpoint", required=True, help="Mask-RG checkpoint (the scorer)")
     where = p.add_mutually_exclusive_group()

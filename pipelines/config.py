@@ -25,6 +25,7 @@ from datagen.config import DatagenConfig, ObjectsConfig
 from maskrg.config import MaskRGConfig, MaskRGEvalConfig
 from pipelines.errors import ConfigError
 from pushdqn.config import PushDQNConfig
+from pushdqn.eval_config import PushDQNEvalConfig
 
 PRESET_DIR = Path(__file__).parent / "presets"
 DEFAULT_PRESET = "paper"
@@ -44,6 +45,7 @@ class Config:
     maskrg: MaskRGConfig = field(default_factory=MaskRGConfig)
     maskrg_eval: MaskRGEvalConfig = field(default_factory=MaskRGEvalConfig)
     pushdqn: PushDQNConfig = field(default_factory=PushDQNConfig)
+    pushdqn_eval: PushDQNEvalConfig = field(default_factory=PushDQNEvalConfig)
 
 
 # --------------------------------------------------------------------------- conversion

@@ -59,6 +59,24 @@ TRAIN_PUSHDQN_MODULES = (
     + ("datagen",)
 )
 
+# The evaluation runs training's environment and scorer, the benchmark and its report.
+EVAL_PUSHDQN_MODULES = TRAIN_PUSHDQN_MODULES + (
+    "pushdqn.benchmark",
+    "pushdqn.eval_config",
+    "pushdqn.metrics",
+    "pushdqn.play",
+    "pushdqn.report",
+    "maskrg.evaluate",
+    "pipelines.evaluation",
+)
+
+
+def _heap_inputs(config: Any) -> dict[str, Any]:
+    from pipelines.evaluation import heap_input_hashes
+
+    return heap_input_hashes(config)
+
+
 STAGES = StageRegistry(
     [
         Stage(
@@ -125,6 +143,15 @@ STAGES = StageRegistry(
             name="eval-pushdqn",
             description="the Table I benchmark: Push-DQN against the heuristic and random pushes",
             upstream=("train-pushdqn", "train-maskrg"),
+            config_keys=("seed", "datagen", "pushdqn_eval"),
+            unfingerprinted=(
+                "pushdqn_eval.workers",
+                "pushdqn_eval.threads",
+                "datagen.workers",
+            ),
+            code_packages=EVAL_PUSHDQN_MODULES,
+            entry="pipelines.evaluation:run_eval_pushdqn",
+            inputs=_heap_inputs,
         ),
     ]
 )

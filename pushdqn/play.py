@@ -53,7 +53,7 @@ def overlay(snap: Snapshot) -> np.ndarray:
     return overlay_rgb(snap.depth_m, gt_masks, dt_masks, owner, scores)
 
 
-def _log_step(
+def log_step(
     rec: rr.RecordingStream, env: PushEnv, obs: dict, snap: Snapshot, push: Push | None
 ) -> None:
     rec.set_time("push", sequence=snap.step)
@@ -110,7 +110,7 @@ def play(
     obs, info = env.reset(seed=seed, options={"heap": heap} if heap else None)
     snap = Snapshot(0, info["depth_m"], info["instance_ids"], last_prediction(), env.last_score)
     first = snap
-    _log_step(rec, env, obs, snap, None)
+    log_step(rec, env, obs, snap, None)
     records = [
         {
             "step": 0,
@@ -126,7 +126,7 @@ def play(
         snap = Snapshot(
             step, info["depth_m"], info["instance_ids"], last_prediction(), env.last_score
         )
-        _log_step(rec, env, obs, snap, push)
+        log_step(rec, env, obs, snap, push)
         records.append(
             {
                 "step": step,

@@ -4,12 +4,14 @@
     Task 2: 30 objects of `blocks` drawn from its 8 types
 
     .venv/bin/python scripts/make_benchmark_heaps.py [--heaps 10] [--out data/benchmark]
+    .venv/bin/python scripts/make_benchmark_heaps.py --preset smoke --heaps 2 --out data/benchmark/smoke
 
 Heap i of a task is seeded by SeedSequence([task, i]) (a rejected attempt moves on to the next
 derived seed), settled with datagen's drop-and-settle and saved as JSON with object names, asset
 hashes and poses (pushdqn.heaps). The object sets are decomposed through the `objects` stage
-with the default (paper) settings, so the asset hashes are the ones `pipelines run objects`
-gives.
+with the preset's settings (default: paper, which the cpu preset shares), so the asset hashes are
+the ones `pipelines run objects` gives with that preset; the smoke preset's coarse decomposition
+has its own two heaps per task under data/benchmark/smoke.
 """
 
 from __future__ import annotations
@@ -52,9 +54,9 @@ def choose(worker: HeapWorker, n_objects: int, n_types: int, rng: np.random.Gene
     return chosen
 
 
-def make_task(task: int, heaps: int, out: Path, overrides: list[str]) -> None:
+def make_task(task: int, heaps: int, out: Path, preset: str, overrides: list[str]) -> None:
     set_name, n_objects, n_types = TASKS[task]
-    cfg = config_mod.load_config("paper", overrides=[f"objects.set={set_name}", *overrides])
+    cfg = config_mod.load_config(preset, overrides=[f"objects.set={set_name}", *overrides])
     plan = runner.run_stage(STAGES, cfg, "objects")
     worker = HeapWorker(load_assets(plan[-1].run_dir), cfg.datagen, seed=0)
     try:
@@ -62,7 +64,9 @@ def make_task(task: int, heaps: int, out: Path, overrides: list[str]) -> None:
             for attempt in range(MAX_ATTEMPTS):
                 rng = np.random.default_rng(np.random.SeedSequence([task, i, attempt]))
                 chosen = choose(worker, n_objects, n_types, rng)
-                result = physics.drop_and_settle(worker.scene, worker.data, chosen, worker.params, rng)
+                result = physics.drop_and_settle(
+                    worker.scene, worker.data, chosen, worker.params, rng
+                )
                 if result.ok:
                     break
             else:
@@ -88,10 +92,13 @@ def main() -> None:
     parser.add_argument("--heaps", type=int, default=10)
     parser.add_argument("--out", type=Path, default=Path("data/benchmark"))
     parser.add_argument("--tasks", type=int, nargs="+", default=sorted(TASKS))
-    parser.add_argument("--set", action="append", default=[], help="config override (e.g. cache_root=...)")
+    parser.add_argument("--preset", default="paper", help="config preset of the object sets")
+    parser.add_argument(
+        "--set", action="append", default=[], help="config override (e.g. cache_root=...)"
+    )
     args = parser.parse_args()
     for task in args.tasks:
-        make_task(task, args.heaps, args.out, args.set)
+        make_task(task, args.heaps, args.out, args.preset, args.set)
 
 
 if __name__ == "__main__":

@@ -1,0 +1,98 @@
+"""The `eval-pushdqn` stage and the `pipelines eval-pushdqn` command: the Table I benchmark.
+
+It lives in pipelines, not pushdqn, because the benchmark's tasks use two object sets (Task 1
+parts, Task 2 blocks): each set's `objects` run is resolved (and built when missing) through the
+stage graph, which pushdqn does not know.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+from pathlib import Path
+from typing import Any
+
+from pipelines import runner
+
+
+def heap_files(cfg: Any) -> list[Path]:
+    """The benchmark heaps the [pushdqn_eval] cells use."""
+    from pushdqn.benchmark import task_heaps
+    from pushdqn.eval_config import parse_cell
+
+    tasks = sorted({parse_cell(cell)[0] for cell in cfg.cells})
+    return [heap for task in tasks for heap in task_heaps(Path(cfg.heaps_dir), task, cfg.heaps)]
+
+
+def heap_input_hashes(config: Any) -> dict[str, str]:
+    """Fingerprint inputs: the content of every heap evaluated (a regenerated heap reruns)."""
+    return {
+        f"{heap.parent.name}/{heap.name}": hashlib.sha256(heap.read_bytes()).hexdigest()
+        for heap in heap_files(config.pushdqn_eval)
+    }
+
+
+def object_runs(config: Any, heaps: list[Path]) -> dict[str, Path]:
+    """The `objects` run folder of every object set the heaps are made of (built if missing)."""
+    from pipelines.stages import STAGES
+    from pushdqn.benchmark import heap_object_set
+
+    runs = {}
+    for name in sorted({heap_object_set(heap) for heap in heaps}):
+        with_set = runner.replace_section(config, "objects", set=name)
+        runs[name] = runner.run_stage(STAGES, with_set, "objects")[-1].run_dir
+    return runs
+
+
+def run_benchmark(
+    config: Any,
+    scorer_checkpoint: Path,
+    dqn_checkpoint: Path | None,
+    out_dir: Path,
+    log: logging.Logger,
+    progress=lambda done, total: None,
+) -> dict:
+    from pushdqn.benchmark import EnvFactory, evaluate, policy_spec
+
+    cfg = config.pushdqn_eval
+    policies = [policy_spec(p, dqn_checkpoint) for p in cfg.policies]  # bad names fail first
+    factory = EnvFactory(
+        scorer_checkpoint=Path(scorer_checkpoint),
+        objects_dirs=object_runs(config, heap_files(cfg)),
+        datagen=config.datagen,
+        max_pushes=cfg.max_pushes,
+        scorer_proposals=cfg.scorer_proposals,
+        device=cfg.device,
+    )
+    return evaluate(cfg, policies, factory, out_dir, config.seed, log, progress)
+
+
+def run_eval_pushdqn(ctx) -> None:
+    """`eval-pushdqn`: every policy on every cell, with the upstream Mask-RG as the scorer and the
+    upstream Q-network as `dqn`; resumes with the episodes already on disk."""
+    summary = run_benchmark(
+        ctx.config,
+        Path(ctx.upstream["train-maskrg"]) / "checkpoints" / "best.pt",
+        Path(ctx.upstream["train-pushdqn"]) / "checkpoints" / "last.pt",
+        ctx.run_dir,
+        ctx.log,
+        progress=lambda done, total: ctx.report_progress(done, total, "episodes"),
+    )
+    log_table(ctx.log, summary, ctx.run_dir)
+
+
+def log_table(log: logging.Logger, summary: dict, out_dir: Path) -> None:
+    for cell, policies in summary["cells"].items():
+        for slug, s in policies.items():
+            lo, hi = s["success_ci95"]
+            log.info(
+                "%s %s: success %.1f%% (95%% CI %.1f-%.1f, %d distinct episodes), %.1f pushes",
+                cell,
+                slug,
+                100 * s["success_rate"],
+                100 * lo,
+                100 * hi,
+                s["n_distinct"],
+                s["avg_pushes"],
+            )
+    log.info("report: %s", Path(out_dir) / "table1.md")

@@ -1,0 +1,79 @@
+"""Typed config of the `eval-pushdqn` stage (section [pushdqn_eval]): the Table I benchmark.
+
+Defaults are the paper's protocol (design section 10): Push-DQN, the paper's heuristic and random
+pushes; Task 1 under Conditions 1, 2 and 3 and Task 2 under Condition 2; 40 episodes per cell
+cycling over the task's fixed heaps; at most 30 pushes; epsilon 0 and no training.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass, field
+
+from pushdqn.config import CONDITIONS
+
+CELL_PATTERN = re.compile(r"^task(\d+):(\d+)$")
+
+
+def _help(default, text: str):
+    return field(default=default, metadata={"help": text})
+
+
+def parse_cell(cell: str) -> tuple[int, int]:
+    """'task1:2' -> (task 1, condition 2)."""
+    match = CELL_PATTERN.match(cell)
+    if not match or int(match.group(2)) not in CONDITIONS:
+        raise ValueError(
+            f"cell {cell!r} must be 'taskT:C' with C one of {sorted(CONDITIONS)}, e.g. 'task1:2'"
+        )
+    return int(match.group(1)), int(match.group(2))
+
+
+@dataclass(frozen=True)
+class PushDQNEvalConfig:
+    policies: tuple[str, ...] = _help(
+        ("dqn", "heuristic", "random"),
+        "policies: dqn (the train-pushdqn run's network), dqn:CHECKPOINT, heuristic, random, "
+        "vpg-heuristic",
+    )
+    cells: tuple[str, ...] = _help(
+        ("task1:1", "task1:2", "task1:3", "task2:2"),
+        "task:condition pairs evaluated (the paper's Table I: Task 1 under 1, 2, 3; Task 2 under 2)",
+    )
+    episodes: int = _help(40, "episodes per policy and cell, cycling over the task's heaps")
+    heaps: int = _help(0, "use the first N heaps of each task (0: all)")
+    heaps_dir: str = _help(
+        "data/benchmark", "folder with taskT/heap_*.json (scripts/make_benchmark_heaps.py)"
+    )
+    max_pushes: int = _help(30, "an episode fails after this many pushes")
+    dedupe_deterministic: bool = _help(
+        True,
+        "run a deterministic policy (Push-DQN, epsilon 0) once per heap and count that episode for "
+        "every episode on the heap (identical physics give identical episodes); confidence "
+        "intervals then use the number of distinct episodes",
+    )
+    scorer_proposals: int = _help(
+        300, "RPN proposals the scorer keeps (the training environment's setting by default)"
+    )
+    recordings: int = _help(1, "rerun recordings per policy: its first N episodes of strip_cell")
+    strip_cell: str = _help("task1:2", "cell of the Fig. 4 strip and of the recordings")
+    strip_pushes: tuple[int, ...] = _help(
+        (0, 5, 10, 20, 30), "pushes shown in the Fig. 4 strip (episode 0 of each policy)"
+    )
+    workers: int = _help(2, "episodes run in parallel processes (1: in this process)")
+    threads: int = _help(0, "torch threads per worker (0: the CPU cores shared among workers)")
+    device: str = _help("auto", "auto, cpu or cuda[:N] (scorer and Q-network)")
+
+    def __post_init__(self) -> None:
+        if not self.policies:
+            raise ValueError("policies must name at least one policy, e.g. ['heuristic']")
+        if not self.cells:
+            raise ValueError("cells must name at least one 'taskT:C' cell, e.g. ['task1:2']")
+        for cell in (*self.cells, self.strip_cell):
+            parse_cell(cell)
+        if len(set(self.policies)) != len(self.policies) or len(set(self.cells)) != len(self.cells):
+            raise ValueError("policies and cells must not repeat")
+        if self.episodes < 1 or self.max_pushes < 1 or self.workers < 1:
+            raise ValueError("episodes, max_pushes and workers must be >= 1")
+        if self.heaps < 0 or self.recordings < 0 or self.threads < 0:
+            raise ValueError("heaps, recordings and threads must be >= 0")

@@ -1,0 +1,148 @@
+"""Table I benchmark statistics: success rate, average pushes and per-push curves per
+(policy, cell), with 95 % confidence intervals.
+
+Input is one record per finished episode (one JSON line of the benchmark run): policy,
+policy_label, cell, task, condition, episode, source_episode, heap, seed, success, pushes,
+max_pushes and `steps` (steps[0] is the state before any push, so len(steps) == pushes + 1).
+
+The confidence intervals use the number of *distinct* episodes (distinct source_episode values)
+as the sample size, not the number of records: a deterministic policy's episode on a heap is run
+once and copied to the other episodes on that heap, and copies are not independent samples.
+Counting them would make the intervals look tighter than the evidence allows.
+
+numpy only (no torch, no matplotlib), so the statistics can be recomputed anywhere.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Sequence
+
+import numpy as np
+
+Z95 = 1.959963984540054  # two-sided 95 % quantile of the standard normal
+
+# summary curve name -> step key it is read from
+CURVES = {"mar85": "recall_85", "false_negatives": "n_false_neg", "score": "score"}
+
+
+def wilson_interval(p_hat: float, n: int, z: float = Z95) -> tuple[float, float]:
+    """Wilson score interval of a proportion.
+
+    Takes the proportion rather than a count because p_hat may be a weighted proportion (the
+    success rate over all records, copies included) while n is the number of distinct episodes.
+    Wilson rather than the normal approximation because the rates of interest sit near 0 or 1
+    (e.g. 6.5 % for the heuristic), where the normal interval leaves [0, 1] or collapses.
+    """
+    if n <= 0:
+        return (0.0, 1.0)  # no evidence: any rate is possible
+    if not 0.0 <= p_hat <= 1.0:
+        raise ValueError(f"p_hat must be in [0, 1], got {p_hat}")
+    z2 = z * z
+    denom = 1.0 + z2 / n
+    centre = (p_hat + z2 / (2 * n)) / denom
+    half = z * math.sqrt(p_hat * (1.0 - p_hat) / n + z2 / (4 * n * n)) / denom
+    # At p_hat = 0 (1) the lower (upper) bound is exactly 0 (1); the float arithmetic only gets
+    # within 1e-16 of it, which would print as a nonzero bound.
+    lo = 0.0 if p_hat == 0.0 else max(0.0, centre - half)
+    hi = 1.0 if p_hat == 1.0 else min(1.0, centre + half)
+    return (lo, hi)
+
+
+def carried_forward(values: Sequence[float], max_pushes: int) -> np.ndarray:
+    """values[p] after push p for p = 0..max_pushes, the last value repeated after the episode
+    ended: the paper carries recall and false negatives forward after a success, so every
+    episode contributes to every push of the curve."""
+    if len(values) == 0:
+        raise ValueError("no values to carry forward (an episode has at least its initial state)")
+    if len(values) > max_pushes + 1:
+        raise ValueError(f"{len(values)} values for at most {max_pushes} pushes")
+    out = np.empty(max_pushes + 1, dtype=float)
+    out[: len(values)] = values
+    out[len(values) :] = values[-1]
+    return out
+
+
+def _mean_ci(samples: np.ndarray, n_distinct: int, z: float = Z95) -> tuple[np.ndarray, np.ndarray]:
+    """Mean over axis 0 and its normal-approximation interval half-width.
+
+    The sd is the sample sd (ddof=1) over all records; the standard error divides it by
+    sqrt(n_distinct), the independent sample size. With fewer than two distinct episodes there
+    is no spread to estimate, so the interval is the mean itself.
+    """
+    mean = samples.mean(axis=0)
+    if n_distinct < 2 or samples.shape[0] < 2:
+        return mean, np.zeros_like(mean)
+    sd = samples.std(axis=0, ddof=1)
+    return mean, z * sd / math.sqrt(n_distinct)
+
+
+def _curve(samples: np.ndarray, n_distinct: int) -> dict:
+    mean, half = _mean_ci(samples, n_distinct)
+    return {
+        "mean": [float(m) for m in mean],
+        "ci95": [[float(m - h), float(m + h)] for m, h in zip(mean, half, strict=True)],
+    }
+
+
+def _check_shared(records: list[dict], key: str) -> object:
+    values = list(dict.fromkeys(r[key] for r in records))
+    if len(values) != 1:
+        raise ValueError(f"records of one summary must share {key!r}, got {values}")
+    return values[0]
+
+
+def summarize_cell(records: Iterable[dict]) -> dict:
+    """Statistics of one (policy, cell): success rate, average pushes and per-push curves.
+
+    A failed episode counts max_pushes pushes (as in the paper's Table I, where a failure used
+    its whole budget) even if it ended early; a success counts the pushes it made.
+    """
+    records = list(records)
+    if not records:
+        raise ValueError("no records to summarize")
+    _check_shared(records, "policy")
+    _check_shared(records, "cell")
+    max_pushes = int(_check_shared(records, "max_pushes"))
+    for r in records:
+        if len(r["steps"]) != r["pushes"] + 1:
+            raise ValueError(
+                f"episode {r['episode']}: {len(r['steps'])} steps for {r['pushes']} pushes "
+                "(expected pushes + 1: the initial state and one per push)"
+            )
+    n_distinct = len({r["source_episode"] for r in records})
+    success = np.array([bool(r["success"]) for r in records])
+    success_rate = float(success.mean())
+    pushes = np.array([r["pushes"] if r["success"] else max_pushes for r in records], dtype=float)
+    avg, half = _mean_ci(pushes[:, None], n_distinct)
+    out = {
+        "policy_label": records[0]["policy_label"],
+        "max_pushes": max_pushes,
+        "n_episodes": len(records),
+        "n_distinct": n_distinct,
+        "successes": int(success.sum()),
+        "success_rate": success_rate,
+        "success_ci95": list(wilson_interval(success_rate, n_distinct)),
+        "avg_pushes": float(avg[0]),
+        "avg_pushes_ci95": [float(avg[0] - half[0]), float(avg[0] + half[0])],
+    }
+    for name, key in CURVES.items():
+        samples = np.stack(
+            [carried_forward([s[key] for s in r["steps"]], max_pushes) for r in records]
+        )
+        out[name] = _curve(samples, n_distinct)
+    return out
+
+
+def summarize(records: Iterable[dict]) -> dict:
+    """{"cells": {cell: {policy: summarize_cell(...)}}}, cells and policies in the order they
+    are first seen (so the table follows the order the benchmark ran them in)."""
+    groups: dict[str, dict[str, list[dict]]] = {}
+    for r in records:
+        groups.setdefault(r["cell"], {}).setdefault(r["policy"], []).append(r)
+    return {
+        "cells": {
+            cell: {policy: summarize_cell(recs) for policy, recs in by_policy.items()}
+            for cell, by_policy in groups.items()
+        }
+    }

@@ -1,0 +1,249 @@
+"""Table I benchmark report: the Markdown / JSON table beside the paper's figures, the per-push
+curves of Figs. 5 and 6, and the qualitative strip of Fig. 4.
+
+Everything takes the dict of `pushdqn.metrics.summarize`, so a report can be redrawn from a saved
+summary without rerunning any episode. Files are written atomically (temp name in the same
+folder, then os.replace) so an interrupted run never leaves a half-written table or figure.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from matplotlib.ticker import MaxNLocator  # noqa: E402
+
+from pushdqn.config import CONDITIONS  # noqa: E402
+from pushdqn.eval_config import parse_cell  # noqa: E402
+
+# The paper's own Table I figures that are in our notes: Task 1, Condition 2 only. The other
+# cells' figures are not in our notes; the table shows them as "—" rather than guessing.
+PAPER_TABLE1: dict[str, list[dict]] = {
+    "task1:2": [
+        {"method": "Heuristic", "success_pct": 6.5, "avg_pushes": None},
+        {"method": "VPG", "success_pct": 4.9, "avg_pushes": None},
+        {"method": "Push-to-See", "success_pct": 75.0, "avg_pushes": 23.5},
+    ]
+}
+# Methods of the paper's Table I, listed (as "—" where unknown) under every cell.
+PAPER_METHODS = ("Heuristic", "VPG", "Push-to-See")
+
+DASH = "—"
+
+
+def cell_caption(cell: str) -> str:
+    task, condition = parse_cell(cell)
+    mask_t, success_t = CONDITIONS[condition]
+    return (
+        f"Task {task}, Condition {condition} (mask threshold {mask_t:.2f}, success {success_t:.2f})"
+    )
+
+
+def cell_slug(cell: str) -> str:
+    """ "task1:2" -> "task1_cond2" (file names: no ':' on every file system)."""
+    parse_cell(cell)
+    return cell.replace(":", "_cond")
+
+
+def _fmt(value: float | None, digits: int = 1) -> str:
+    return DASH if value is None else f"{value:.{digits}f}"
+
+
+def _md_escape(text: str) -> str:
+    return str(text).replace("|", "\\|")
+
+
+def table_rows(summary: dict) -> dict[str, list[dict]]:
+    """Our rows per cell (percentages for success, to line up with the paper's figures)."""
+    rows: dict[str, list[dict]] = {}
+    for cell, by_policy in summary["cells"].items():
+        rows[cell] = [
+            {
+                "policy": policy,
+                "method": s["policy_label"],
+                "avg_pushes": s["avg_pushes"],
+                "avg_pushes_ci95": list(s["avg_pushes_ci95"]),
+                "success_pct": 100.0 * s["success_rate"],
+                "success_ci95_pct": [100.0 * b for b in s["success_ci95"]],
+                "successes": s["successes"],
+                "n_episodes": s["n_episodes"],
+                "n_distinct": s["n_distinct"],
+                "max_pushes": s["max_pushes"],
+            }
+            for policy, s in by_policy.items()
+        ]
+    return rows
+
+
+def _paper_rows(cell: str) -> list[dict]:
+    known = {row["method"]: row for row in PAPER_TABLE1.get(cell, [])}
+    return [
+        known.get(method, {"method": method, "success_pct": None, "avg_pushes": None})
+        for method in PAPER_METHODS
+    ]
+
+
+def render_table_md(summary: dict) -> str:
+    """Markdown laid out like the paper's Table I: one section per cell, our policies first and
+    the paper's rows below them, marked "(paper)". Deterministic (no dates, no run paths), so
+    two reports of the same summary diff clean."""
+    lines = [
+        "# Table I: pushing benchmark",
+        "",
+        "Average actions: a failure counts the whole push budget. 95 % CI: Wilson interval of "
+        "the success rate, with the number of distinct episodes as the sample size (copies of a "
+        "deterministic policy's episode are not independent).",
+    ]
+    for cell, rows in table_rows(summary).items():
+        lines += [
+            "",
+            f"## {cell_caption(cell)}",
+            "",
+            "| Method | Average actions | Success % | 95 % CI | Episodes (distinct) |",
+            "|---|---:|---:|---:|---:|",
+        ]
+        for row in rows:
+            lo, hi = row["success_ci95_pct"]
+            lines.append(
+                f"| {_md_escape(row['method'])} | {_fmt(row['avg_pushes'])} "
+                f"| {_fmt(row['success_pct'])} | [{lo:.1f}, {hi:.1f}] "
+                f"| {row['n_episodes']} ({row['n_distinct']}) |"
+            )
+        for row in _paper_rows(cell):
+            lines.append(
+                f"| {row['method']} (paper) | {_fmt(row['avg_pushes'])} "
+                f"| {_fmt(row['success_pct'])} | {DASH} | {DASH} |"
+            )
+    return "\n".join(lines) + "\n"
+
+
+def _write_text_atomic(path: Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        tmp.write_text(text, "utf-8")
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def write_table(summary: dict, out_dir: Path) -> None:
+    """table1.md (render_table_md) and table1.json ({"ours": rows per cell, "paper": ...})."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    _write_text_atomic(out_dir / "table1.md", render_table_md(summary))
+    payload = {"ours": table_rows(summary), "paper": PAPER_TABLE1}
+    _write_text_atomic(out_dir / "table1.json", json.dumps(payload, indent=2) + "\n")
+
+
+def _save_figure(fig, path: Path) -> None:
+    """savefig to a temp name with the target's suffix (matplotlib picks the format from it),
+    then os.replace; closes the figure so long report runs do not pile up open figures."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp{path.suffix}")
+    try:
+        fig.savefig(tmp, dpi=110, bbox_inches="tight")
+        os.replace(tmp, path)
+    finally:
+        plt.close(fig)
+        tmp.unlink(missing_ok=True)
+
+
+def _plot_curve(by_policy: dict, cell: str, curve: str, ylabel: str, path: Path) -> None:
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for s in by_policy.values():
+        mean = np.asarray(s[curve]["mean"])
+        ci = np.asarray(s[curve]["ci95"])
+        x = np.arange(mean.size)
+        (line,) = ax.plot(x, mean, lw=2, label=s["policy_label"])
+        ax.fill_between(x, ci[:, 0], ci[:, 1], color=line.get_color(), alpha=0.2, lw=0)
+    ax.set(
+        xlabel="push",
+        ylabel=ylabel,
+        title=f"{cell_caption(cell)}\n{ylabel} after each push (carried forward after success)",
+    )
+    if curve == "mar85":
+        ax.set_ylim(0, 1.05)
+    else:
+        ax.set_ylim(bottom=0)
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True))  # pushes are whole numbers
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    _save_figure(fig, path)
+
+
+def plot_curves(summary: dict, out_dir: Path) -> list[Path]:
+    """Per cell: fig5_<cell>.png (mAR@.85 per push) and fig6_<cell>.png (false negatives per
+    push), one line per policy with its shaded 95 % band. Returns the written paths."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    written = []
+    for cell, by_policy in summary["cells"].items():
+        slug = cell_slug(cell)
+        for fig_no, curve, ylabel in (
+            (5, "mar85", "mAR@.85"),
+            (6, "false_negatives", "false negatives"),
+        ):
+            path = out_dir / f"fig{fig_no}_{slug}.png"
+            _plot_curve(by_policy, cell, curve, ylabel, path)
+            written.append(path)
+    return written
+
+
+# eq=False: dataclass equality would compare the image arrays elementwise, which has no single
+# truth value; frames are compared by identity (and stay hashable).
+@dataclass(frozen=True, eq=False)
+class StripFrame:
+    """One frame of the qualitative strip: the scene after `push` pushes."""
+
+    push: int
+    image: np.ndarray  # H x W x 3 uint8
+    score: float
+    n_false_neg: int
+
+    def __post_init__(self) -> None:
+        img = self.image
+        if img.ndim != 3 or img.shape[2] != 3 or img.dtype != np.uint8:
+            raise ValueError(f"image must be H x W x 3 uint8, got {img.shape} {img.dtype}")
+
+
+def plot_strip(rows: list[tuple[str, list[StripFrame]]], path: Path, title: str) -> None:
+    """The paper's Fig. 4: one row per policy (label on the left), one column per frame, each
+    titled with its push, score M and false negatives. Rows may have different numbers of
+    frames (a policy that succeeds early has fewer); the missing cells stay blank."""
+    if not rows:
+        raise ValueError("no rows to plot")
+    n_cols = max(1, max(len(frames) for _, frames in rows))
+    fig, axes = plt.subplots(
+        len(rows), n_cols, figsize=(2.2 * n_cols + 0.6, 2.4 * len(rows)), squeeze=False
+    )
+    for axes_row, (label, frames) in zip(axes, rows, strict=True):
+        for j, ax in enumerate(axes_row):
+            ax.set_xticks([])
+            ax.set_yticks([])
+            if j < len(frames):
+                f = frames[j]
+                ax.imshow(f.image)
+                ax.set_title(f"push {f.push}: M={f.score:.2f}, FN={f.n_false_neg}", fontsize=8)
+            else:
+                ax.axis("off")
+        # Text in axes coordinates rather than ylabel: it shows even when the row's first axes
+        # is blank (a row with no frames).
+        axes_row[0].text(
+            -0.06,
+            0.5,
+            label,
+            transform=axes_row[0].transAxes,
+            rotation=90,
+            ha="right",
+            va="center",
+            fontsize=10,
+        )
+    fig.suptitle(title)
+    _save_figure(fig, path)

@@ -1,0 +1,237 @@
+"""The Table I benchmark end to end on small heaps: outputs, resume, parallel workers, Push-DQN.
+
+The environment is the real push environment (blocks, real physics and rendering) with an oracle
+scorer in place of Mask-RG: an object counts as found (IoU 1) when it touches no other object
+(none within ORACLE_GAP_PX), so M rises as a heap spreads out and the runs are cheap and
+deterministic.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from maskrg.inference import Prediction
+from maskrg.scorer import segmentation_score
+from pushdqn.benchmark import BenchmarkError, evaluate, plan, policy_spec
+from pushdqn.config import CONDITIONS
+from pushdqn.eval_config import PushDQNEvalConfig
+from pushdqn.heaps import heap_document, save_heap
+from tests.conftest import tiny_datagen_config
+
+ORACLE_GAP_PX = 3
+
+
+def _isolated(instance_ids: np.ndarray, i: int) -> bool:
+    import cv2
+
+    kernel = np.ones((2 * ORACLE_GAP_PX + 1,) * 2, np.uint8)
+    around = cv2.dilate((instance_ids == i).astype(np.uint8), kernel).astype(bool)
+    return not np.any((instance_ids[around] != i) & (instance_ids[around] != 0))
+
+
+class OracleScorer:
+    last_prediction = None
+
+    def __call__(self, depth_m, instance_ids, n_objects):
+        ids = [i for i in np.unique(instance_ids) if i and _isolated(instance_ids, i)]
+        masks = (
+            np.stack([instance_ids == i for i in ids])
+            if ids
+            else np.zeros((0, *depth_m.shape), bool)
+        )
+        self.last_prediction = Prediction(
+            np.full(len(ids), 0.99, np.float32), np.zeros((len(ids), 4), np.float32), masks
+        )
+        return segmentation_score(self.last_prediction, instance_ids, n_objects, 0.5, 0.5)
+
+
+@dataclass(frozen=True)
+class OracleFactory:
+    """Picklable, so worker processes can build it too. `fail_after_steps` > 0 raises in the
+    step after that many (a stand-in for a kill in the middle of an evaluation)."""
+
+    objects_dir: Path
+    max_pushes: int
+    fail_after_steps: int = 0
+
+    def __call__(self, object_set: str, condition: int):
+        from datagen.objects import load_assets
+        from pushdqn.env import EnvConfig, PushEnv
+
+        env_cfg = EnvConfig(max_pushes=self.max_pushes, success_threshold=CONDITIONS[condition][1])
+        env = PushEnv(
+            load_assets(self.objects_dir),
+            tiny_datagen_config(image_size=128),
+            OracleScorer(),
+            env_cfg,
+        )
+        if self.fail_after_steps:
+            step, budget = env.step, [self.fail_after_steps]
+
+            def failing_step(action):
+                if budget[0] == 0:
+                    raise KeyboardInterrupt("simulated kill")
+                budget[0] -= 1
+                return step(action)
+
+            env.step = failing_step
+        return env
+
+
+@pytest.fixture(scope="module")
+def heaps_dir(tmp_path_factory, blocks_run, blocks_assets) -> Path:
+    """Two 6-block heaps per task, saved as benchmark heap files."""
+    from pushdqn.env import EnvConfig, PushEnv
+
+    root = tmp_path_factory.mktemp("heaps")
+    env = PushEnv(
+        blocks_assets, tiny_datagen_config(image_size=128), OracleScorer(), EnvConfig(6, 6)
+    )
+    try:
+        for task in (1, 2):
+            for k in range(2):
+                env.reset(seed=10 * task + k)
+                doc = heap_document(env.scene, env.data, env.active, task=task, object_set="blocks")
+                save_heap(root / f"task{task}" / f"heap_{k:02d}.json", doc)
+    finally:
+        env.close()
+    return root
+
+
+def _cfg(heaps_dir: Path, **changes) -> PushDQNEvalConfig:
+    base = dict(
+        policies=("heuristic", "random"),
+        cells=("task1:2", "task2:1"),
+        episodes=3,
+        heaps_dir=str(heaps_dir),
+        max_pushes=3,
+        strip_cell="task1:2",
+        strip_pushes=(0, 2),
+        recordings=1,
+        workers=1,
+    )
+    base.update(changes)
+    return PushDQNEvalConfig(**base)
+
+
+def _run(cfg, factory, out, seed=0):
+    import logging
+
+    policies = [policy_spec(p) for p in cfg.policies]
+    return evaluate(cfg, policies, factory, out, seed, logging.getLogger("test"))
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(tmp_path_factory, heaps_dir, blocks_run) -> Path:
+    out = tmp_path_factory.mktemp("uninterrupted")
+    _run(_cfg(heaps_dir), OracleFactory(blocks_run, 3), out)
+    return out
+
+
+def test_an_evaluation_writes_every_output(uninterrupted):
+    out = uninterrupted
+    for name in (
+        "episodes.jsonl",
+        "summary.json",
+        "table1.md",
+        "table1.json",
+        "fig5_task1_cond2.png",
+        "fig6_task1_cond2.png",
+        "fig5_task2_cond1.png",
+        "fig6_task2_cond1.png",
+        "fig4_strip.png",
+        "strips/heuristic.npz",
+        "strips/random.npz",
+        "recordings/heuristic_ep000.rrd",
+        "recordings/random_ep000.rrd",
+    ):
+        assert (out / name).is_file() and (out / name).stat().st_size > 0, name
+    records = [json.loads(line) for line in (out / "episodes.jsonl").read_text().splitlines()]
+    assert len(records) == 2 * 2 * 3  # policies x cells x episodes
+    for r in records:
+        assert len(r["steps"]) == r["pushes"] + 1 <= 4
+        assert r["success"] or r["pushes"] == 3
+        assert r["heap"] == f"heap_{r['episode'] % 2:02d}"
+    summary = json.loads((out / "summary.json").read_text())
+    cell = summary["cells"]["task1:2"]["heuristic"]
+    assert cell["n_episodes"] == cell["n_distinct"] == 3
+    assert "heuristic" in (out / "table1.md").read_text()
+
+
+def test_episodes_are_reproducible_from_their_seed(uninterrupted, heaps_dir, blocks_run, tmp_path):
+    _run(
+        _cfg(heaps_dir, policies=("random",), cells=("task1:2",)),
+        OracleFactory(blocks_run, 3),
+        tmp_path,
+    )
+    again = (tmp_path / "episodes" / "random" / "task1_cond2" / "ep001.json").read_text()
+    first = (uninterrupted / "episodes" / "random" / "task1_cond2" / "ep001.json").read_text()
+    strip = lambda text: {k: v for k, v in json.loads(text).items() if k != "seconds"}  # noqa: E731
+    assert strip(again) == strip(first)
+
+
+def test_an_interrupted_evaluation_resumes_to_the_same_table(
+    uninterrupted, heaps_dir, blocks_run, tmp_path
+):
+    cfg = _cfg(heaps_dir)
+    with pytest.raises(KeyboardInterrupt):
+        _run(cfg, OracleFactory(blocks_run, 3, fail_after_steps=5), tmp_path)
+    done = list((tmp_path / "episodes").rglob("ep*.json"))
+    assert 0 < len(done) < 12 and not (tmp_path / "table1.md").exists()
+    _run(cfg, OracleFactory(blocks_run, 3), tmp_path)
+    assert (tmp_path / "table1.md").read_text() == (uninterrupted / "table1.md").read_text()
+    assert json.loads((tmp_path / "summary.json").read_text()) == json.loads(
+        (uninterrupted / "summary.json").read_text()
+    )
+
+
+def test_parallel_workers_give_the_serial_result(uninterrupted, heaps_dir, blocks_run, tmp_path):
+    _run(_cfg(heaps_dir, workers=2), OracleFactory(blocks_run, 3), tmp_path)
+    assert json.loads((tmp_path / "summary.json").read_text()) == json.loads(
+        (uninterrupted / "summary.json").read_text()
+    )
+
+
+def test_a_deterministic_dqn_policy_runs_once_per_heap(heaps_dir, blocks_run, tmp_path):
+    import torch
+
+    from pushdqn.policy import PushQNet
+
+    torch.manual_seed(0)
+    ckpt = tmp_path / "run" / "checkpoints" / "last.pt"
+    ckpt.parent.mkdir(parents=True)
+    torch.save({"net": PushQNet("light").state_dict(), "trunk": "light", "iteration": 0}, ckpt)
+    cfg = _cfg(heaps_dir, policies=(f"dqn:{ckpt}",), cells=("task1:2",), episodes=5, max_pushes=2)
+    jobs, copies = plan(cfg, [policy_spec(p) for p in cfg.policies], 0)
+    assert [j.episode for j in jobs] == [0, 1] and len(copies) == 5
+    summary = _run(cfg, OracleFactory(blocks_run, 2), tmp_path / "eval")
+    (cell,) = summary["cells"]["task1:2"].values()
+    assert cell["n_episodes"] == 5 and cell["n_distinct"] == 2
+    records = [
+        json.loads(x) for x in (tmp_path / "eval" / "episodes.jsonl").read_text().splitlines()
+    ]
+    assert [r["source_episode"] for r in records] == [0, 1, 0, 1, 0]
+    assert records[2]["steps"] == records[0]["steps"]
+    # Every push is a greedy push of the Q-map: an in-range action on each step.
+    for step in records[0]["steps"][1:]:
+        direction, row, col = step["action"]
+        assert 0 <= direction < 16 and 0 <= row < 224 and 0 <= col < 224
+
+
+def test_bad_policies_and_missing_heaps_are_explained(tmp_path):
+    with pytest.raises(BenchmarkError, match="unknown policy 'greedy'"):
+        policy_spec("greedy")
+    with pytest.raises(BenchmarkError, match="needs a trained Q-network"):
+        policy_spec("dqn")
+    with pytest.raises(BenchmarkError, match="no Q-network checkpoint"):
+        policy_spec(f"dqn:{tmp_path / 'none.pt'}")
+    cfg = replace(_cfg(tmp_path), heaps_dir=str(tmp_path / "nowhere"))
+    with pytest.raises(BenchmarkError, match="make_benchmark_heaps"):
+        plan(cfg, [policy_spec("heuristic")], 0)
+    with pytest.raises(ValueError, match="taskT:C"):
+        PushDQNEvalConfig(cells=("task1:4",))

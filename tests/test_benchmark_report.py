@@ -1,0 +1,182 @@
+"""pushdqn.report: Table I (Markdown and JSON), the Fig. 5 / 6 curves and the Fig. 4 strip.
+
+The summary is built through `metrics.summarize` from a few hand-made records, so the table's
+numbers are known: see the comments in `summary()`.
+"""
+
+from __future__ import annotations
+
+import json
+
+import matplotlib.image as mpimg
+import numpy as np
+import pytest
+
+from pushdqn.metrics import summarize
+from pushdqn.report import (
+    PAPER_TABLE1,
+    StripFrame,
+    cell_caption,
+    cell_slug,
+    plot_curves,
+    plot_strip,
+    render_table_md,
+    write_table,
+)
+
+MAX_PUSHES = 3
+
+
+def record(policy: str, label: str, cell: str, episode: int, success: bool, recall, **kw) -> dict:
+    """A benchmark record; pushes = len(recall) - 1, false negatives fall as recall rises."""
+    steps = [
+        {
+            "push": p,
+            "score": r - 0.1,
+            "n_objects": 10,
+            "n_true": round(10 * r),
+            "n_false_neg": 10 - round(10 * r),
+            "recall_85": r,
+        }
+        for p, r in enumerate(recall)
+    ]
+    task, condition = (int(x) for x in cell.removeprefix("task").split(":"))
+    return {
+        "policy": policy,
+        "policy_label": label,
+        "cell": cell,
+        "task": task,
+        "condition": condition,
+        "episode": episode,
+        "source_episode": kw.get("source_episode", episode),
+        "heap": f"heap_{episode:02d}",
+        "seed": episode,
+        "success": success,
+        "pushes": len(recall) - 1,
+        "max_pushes": MAX_PUSHES,
+        "steps": steps,
+    }
+
+
+def summary() -> dict:
+    recs = [
+        # heuristic, task1:2: pushes counted 2, 3 (failure), 1 -> 2.0; 2/3 success,
+        # Wilson(2/3, n=3) = [20.8 %, 93.9 %]
+        record("heuristic", "Heuristic", "task1:2", 0, True, [0.2, 0.5, 0.9]),
+        record("heuristic", "Heuristic", "task1:2", 1, False, [0.1, 0.2, 0.2, 0.3]),
+        record("heuristic", "Heuristic", "task1:2", 2, True, [0.4, 0.9]),
+        # dqn (deterministic), task1:2: two copies of one success after 1 push -> 1.0, 100 %,
+        # Wilson(1, n=1) = [20.7 %, 100 %]
+        record("dqn", "Push-DQN (ours)", "task1:2", 0, True, [0.3, 0.9], source_episode=0),
+        record("dqn", "Push-DQN (ours)", "task1:2", 1, True, [0.3, 0.9], source_episode=0),
+        # random, task2:2: success with 0 pushes, failure -> (0 + 3) / 2 = 1.5; 50 %,
+        # Wilson(0.5, n=2) = [9.5 %, 90.5 %]
+        record("random", "Random", "task2:2", 0, True, [0.9]),
+        record("random", "Random", "task2:2", 1, False, [0.1, 0.1, 0.2, 0.2]),
+    ]
+    return summarize(recs)
+
+
+def test_cell_caption_and_slug():
+    assert cell_caption("task1:2") == "Task 1, Condition 2 (mask threshold 0.85, success 0.85)"
+    assert cell_caption("task1:1") == "Task 1, Condition 1 (mask threshold 0.80, success 0.85)"
+    assert cell_caption("task1:3") == "Task 1, Condition 3 (mask threshold 0.85, success 0.90)"
+    assert cell_slug("task2:2") == "task2_cond2"
+    with pytest.raises(ValueError, match="taskT:C"):
+        cell_slug("t1c2")
+    with pytest.raises(ValueError, match=r"C one of \[1, 2, 3\]"):
+        cell_caption("task1:4")
+
+
+def test_render_table_md_rows_and_numbers():
+    md = render_table_md(summary())
+    lines = md.splitlines()
+    header = "| Method | Average actions | Success % | 95 % CI | Episodes (distinct) |"
+    assert lines.count(header) == 2
+    t1 = lines.index("## Task 1, Condition 2 (mask threshold 0.85, success 0.85)")
+    t2 = lines.index("## Task 2, Condition 2 (mask threshold 0.85, success 0.85)")
+    assert t1 < t2
+    assert lines[t1 + 4 : t1 + 9] == [
+        "| Heuristic | 2.0 | 66.7 | [20.8, 93.9] | 3 (3) |",
+        "| Push-DQN (ours) | 1.0 | 100.0 | [20.7, 100.0] | 2 (1) |",
+        "| Heuristic (paper) | — | 6.5 | — | — |",
+        "| VPG (paper) | — | 4.9 | — | — |",
+        "| Push-to-See (paper) | 23.5 | 75.0 | — | — |",
+    ]
+    # The paper's figures for Task 2 are not in our notes: its rows are all dashes.
+    assert lines[t2 + 4 : t2 + 8] == [
+        "| Random | 1.5 | 50.0 | [9.5, 90.5] | 2 (2) |",
+        "| Heuristic (paper) | — | — | — | — |",
+        "| VPG (paper) | — | — | — | — |",
+        "| Push-to-See (paper) | — | — | — | — |",
+    ]
+    assert render_table_md(summary()) == md  # deterministic
+
+
+def test_write_table_files_round_trip(tmp_path):
+    out = tmp_path / "report"
+    s = summary()
+    write_table(s, out)
+    assert sorted(p.name for p in out.iterdir()) == ["table1.json", "table1.md"]  # no temp left
+    assert (out / "table1.md").read_text("utf-8") == render_table_md(s)
+    payload = json.loads((out / "table1.json").read_text("utf-8"))
+    assert payload["paper"] == PAPER_TABLE1
+    assert list(payload["ours"]) == ["task1:2", "task2:2"]
+    heur, dqn = payload["ours"]["task1:2"]
+    assert (heur["policy"], heur["method"]) == ("heuristic", "Heuristic")
+    assert heur["success_pct"] == pytest.approx(200 / 3)
+    assert heur["success_ci95_pct"] == pytest.approx([20.77, 93.85], abs=0.01)
+    assert heur["avg_pushes"] == pytest.approx(2.0)
+    assert (dqn["n_episodes"], dqn["n_distinct"], dqn["success_pct"]) == (2, 1, 100.0)
+    write_table(s, out)  # overwriting works
+    assert json.loads((out / "table1.json").read_text("utf-8")) == payload
+
+
+def _check_png(path, min_side: int = 100) -> np.ndarray:
+    assert path.is_file() and path.stat().st_size > 2000
+    assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    img = mpimg.imread(path)
+    assert img.ndim == 3 and img.shape[2] in (3, 4)
+    assert min(img.shape[:2]) >= min_side
+    assert img[..., :3].std() > 0.01  # something was drawn
+    return img
+
+
+def test_plot_curves_writes_fig5_and_fig6(tmp_path):
+    paths = plot_curves(summary(), tmp_path)
+    assert [p.name for p in paths] == [
+        "fig5_task1_cond2.png",
+        "fig6_task1_cond2.png",
+        "fig5_task2_cond2.png",
+        "fig6_task2_cond2.png",
+    ]
+    for p in paths:
+        _check_png(p)
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(p.name for p in paths)
+
+
+def test_plot_strip_rows_of_different_lengths(tmp_path):
+    rng = np.random.default_rng(0)
+
+    def frame(push: int) -> StripFrame:
+        img = rng.integers(0, 255, size=(32, 48, 3), dtype=np.uint8)
+        return StripFrame(push=push, image=img, score=0.1 * push, n_false_neg=5 - push)
+
+    path = tmp_path / "fig4.png"
+    plot_strip(
+        [("Push-DQN", [frame(0), frame(1), frame(2), frame(3)]), ("Heuristic", [frame(0)])],
+        path,
+        "Task 1, Condition 2: qualitative",
+    )
+    img = _check_png(path)
+    assert img.shape[1] > img.shape[0]  # four columns, two rows: wider than tall
+    assert [p.name for p in tmp_path.iterdir()] == ["fig4.png"]
+    with pytest.raises(ValueError, match="no rows"):
+        plot_strip([], tmp_path / "empty.png", "empty")
+
+
+def test_strip_frame_rejects_non_rgb_uint8():
+    with pytest.raises(ValueError, match="H x W x 3 uint8"):
+        StripFrame(push=0, image=np.zeros((8, 8), np.uint8), score=0.0, n_false_neg=0)
+    with pytest.raises(ValueError, match="H x W x 3 uint8"):
+        StripFrame(push=0, image=np.zeros((8, 8, 3), np.float32), score=0.0, n_false_neg=0)
