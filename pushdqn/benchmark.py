@@ -212,10 +212,11 @@ def plan(
     """The episodes to run and, for deterministic policies, which run episode each counted
     episode copies: copies[(slug, cell, episode)] = source episode."""
     jobs, copies = [], {}
-    for policy in policies:
-        for cell in cfg.cells:
-            task, condition = parse_cell(cell)
-            heaps = task_heaps(Path(cfg.heaps_dir), task, cfg.heaps)
+    # Cell by cell: a worker keeps one environment (a cell's object set and thresholds).
+    for cell in cfg.cells:
+        task, condition = parse_cell(cell)
+        heaps = task_heaps(Path(cfg.heaps_dir), task, cfg.heaps)
+        for policy in policies:
             for episode in range(cfg.episodes):
                 source = episode
                 if policy.deterministic and cfg.dedupe_deterministic:

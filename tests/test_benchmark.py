@@ -235,3 +235,29 @@ def test_bad_policies_and_missing_heaps_are_explained(tmp_path):
         plan(cfg, [policy_spec("heuristic")], 0)
     with pytest.raises(ValueError, match="taskT:C"):
         PushDQNEvalConfig(cells=("task1:4",))
+
+
+def test_the_cli_refuses_an_unknown_policy_before_building_anything(tmp_path, capsys):
+    from pipelines import cli
+
+    sets = ["--set", f"run_root={tmp_path / 'runs'}", "--set", f"cache_root={tmp_path / 'c'}"]
+    argv = ["eval-pushdqn", "--policy", "greedy", "--checkpoint", str(tmp_path / "m.pt"), *sets]
+    assert cli.main([*argv, "--preset", "smoke"]) == cli.EXIT_EXPECTED_ERROR
+    assert "unknown policy 'greedy'" in capsys.readouterr().err
+    assert not (tmp_path / "runs").exists()
+
+
+@pytest.mark.slow
+def test_smoke_benchmark_chain_from_empty_runs(tmp_path):
+    from pipelines import cli
+
+    sets = ["--set", f"run_root={tmp_path / 'runs'}", "--set", f"cache_root={tmp_path / 'cache'}"]
+    assert cli.main(["run", "eval-pushdqn", "--preset", "smoke", *sets]) == 0
+    (run_dir,) = (tmp_path / "runs" / "eval-pushdqn").iterdir()
+    for name in ("table1.md", "table1.json", "summary.json", "episodes.jsonl", "fig4_strip.png"):
+        assert (run_dir / name).is_file(), name
+    for cell in ("task1_cond1", "task1_cond2", "task1_cond3", "task2_cond2"):
+        assert (run_dir / f"fig5_{cell}.png").is_file() and (run_dir / f"fig6_{cell}.png").is_file()
+    records = (run_dir / "episodes.jsonl").read_text().splitlines()
+    assert len(records) == 3 * 4 * 2  # policies x cells x episodes
+    assert "Push-DQN" in (run_dir / "table1.md").read_text()
