@@ -40,6 +40,11 @@ from pushdqn.eval_config import PushDQNEvalConfig, parse_cell
 EVAL_STREAM = 11  # SeedSequence stream of evaluation episodes (training uses 1 and 7)
 RECALL_IOU = 0.85  # Fig. 5 reports mean recall at IoU 0.85 whatever the condition
 STRIP_SIDE_PX = 256  # strip frames are downscaled to this side
+BASELINE_LABELS = {
+    "heuristic": "Heuristic (highest point)",
+    "random": "Random",
+    "vpg-heuristic": "VPG push heuristic",
+}
 
 
 class BenchmarkError(RuntimeError):
@@ -67,7 +72,7 @@ def policy_spec(spec: str, dqn_checkpoint: Path | None = None) -> PolicySpec:
     from pushdqn.baselines import BASELINES
 
     if spec in BASELINES:
-        return PolicySpec(spec, spec, spec, None)
+        return PolicySpec(spec, spec, BASELINE_LABELS.get(spec, spec), None)
     if spec == "dqn":
         if dqn_checkpoint is None:
             raise BenchmarkError(

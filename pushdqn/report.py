@@ -24,7 +24,7 @@ from pushdqn.config import CONDITIONS  # noqa: E402
 from pushdqn.eval_config import parse_cell  # noqa: E402
 
 # The paper's own Table I figures that are in our notes: Task 1, Condition 2 only. The other
-# cells' figures are not in our notes; the table shows them as "—" rather than guessing.
+# cells' figures are not in our notes; the table says so rather than guessing.
 PAPER_TABLE1: dict[str, list[dict]] = {
     "task1:2": [
         {"method": "Heuristic", "success_pct": 6.5, "avg_pushes": None},
@@ -32,8 +32,6 @@ PAPER_TABLE1: dict[str, list[dict]] = {
         {"method": "Push-to-See", "success_pct": 75.0, "avg_pushes": 23.5},
     ]
 }
-# Methods of the paper's Table I, listed (as "—" where unknown) under every cell.
-PAPER_METHODS = ("Heuristic", "VPG", "Push-to-See")
 
 DASH = "—"
 
@@ -76,51 +74,49 @@ def table_rows(summary: dict) -> dict[str, list[dict]]:
                 "n_episodes": s["n_episodes"],
                 "n_distinct": s["n_distinct"],
                 "max_pushes": s["max_pushes"],
+                "final_mar85": s["mar85"]["mean"][-1],
+                "final_false_negatives": s["false_negatives"]["mean"][-1],
             }
             for policy, s in by_policy.items()
         ]
     return rows
 
 
-def _paper_rows(cell: str) -> list[dict]:
-    known = {row["method"]: row for row in PAPER_TABLE1.get(cell, [])}
-    return [
-        known.get(method, {"method": method, "success_pct": None, "avg_pushes": None})
-        for method in PAPER_METHODS
-    ]
-
-
 def render_table_md(summary: dict) -> str:
     """Markdown laid out like the paper's Table I: one section per cell, our policies first and
-    the paper's rows below them, marked "(paper)". Deterministic (no dates, no run paths), so
-    two reports of the same summary diff clean."""
+    the paper's known rows below them, marked "(paper)". Deterministic (no dates, no run paths),
+    so two reports of the same summary diff clean."""
     lines = [
         "# Table I: pushing benchmark",
         "",
         "Average actions: a failure counts the whole push budget. 95 % CI: Wilson interval of "
         "the success rate, with the number of distinct episodes as the sample size (copies of a "
-        "deterministic policy's episode are not independent).",
+        "deterministic policy's episode are not independent). mAR@.85 and FN: mean recall at IoU "
+        "0.85 and false negatives after the last push, carried forward after a success.",
     ]
     for cell, rows in table_rows(summary).items():
         lines += [
             "",
             f"## {cell_caption(cell)}",
             "",
-            "| Method | Average actions | Success % | 95 % CI | Episodes (distinct) |",
-            "|---|---:|---:|---:|---:|",
+            "| Method | Average actions | Success % | 95 % CI | mAR@.85 | FN | Episodes (distinct) |",
+            "|---|---:|---:|---:|---:|---:|---:|",
         ]
         for row in rows:
             lo, hi = row["success_ci95_pct"]
             lines.append(
                 f"| {_md_escape(row['method'])} | {_fmt(row['avg_pushes'])} "
                 f"| {_fmt(row['success_pct'])} | [{lo:.1f}, {hi:.1f}] "
+                f"| {row['final_mar85']:.3f} | {row['final_false_negatives']:.1f} "
                 f"| {row['n_episodes']} ({row['n_distinct']}) |"
             )
-        for row in _paper_rows(cell):
+        for row in PAPER_TABLE1.get(cell, []):
             lines.append(
                 f"| {row['method']} (paper) | {_fmt(row['avg_pushes'])} "
-                f"| {_fmt(row['success_pct'])} | {DASH} | {DASH} |"
+                f"| {_fmt(row['success_pct'])} | {DASH} | {DASH} | {DASH} | {DASH} |"
             )
+        if cell not in PAPER_TABLE1:
+            lines += ["", "The paper's figures for this cell are not in our notes."]
     return "\n".join(lines) + "\n"
 
 

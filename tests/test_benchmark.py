@@ -160,7 +160,7 @@ def test_an_evaluation_writes_every_output(uninterrupted):
     summary = json.loads((out / "summary.json").read_text())
     cell = summary["cells"]["task1:2"]["heuristic"]
     assert cell["n_episodes"] == cell["n_distinct"] == 3
-    assert "heuristic" in (out / "table1.md").read_text()
+    assert "| Heuristic (highest point) |" in (out / "table1.md").read_text()
 
 
 def test_episodes_are_reproducible_from_their_seed(uninterrupted, heaps_dir, blocks_run, tmp_path):

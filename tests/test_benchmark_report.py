@@ -91,24 +91,27 @@ def test_cell_caption_and_slug():
 def test_render_table_md_rows_and_numbers():
     md = render_table_md(summary())
     lines = md.splitlines()
-    header = "| Method | Average actions | Success % | 95 % CI | Episodes (distinct) |"
+    header = (
+        "| Method | Average actions | Success % | 95 % CI | mAR@.85 | FN | Episodes (distinct) |"
+    )
     assert lines.count(header) == 2
     t1 = lines.index("## Task 1, Condition 2 (mask threshold 0.85, success 0.85)")
     t2 = lines.index("## Task 2, Condition 2 (mask threshold 0.85, success 0.85)")
     assert t1 < t2
+    # Final mAR@.85 and FN (carried forward to push 3): heuristic (0.9 + 0.3 + 0.9) / 3 and
+    # (1 + 7 + 1) / 3; dqn 0.9 and 1; random (0.9 + 0.2) / 2 and (1 + 8) / 2.
     assert lines[t1 + 4 : t1 + 9] == [
-        "| Heuristic | 2.0 | 66.7 | [20.8, 93.9] | 3 (3) |",
-        "| Push-DQN (ours) | 1.0 | 100.0 | [20.7, 100.0] | 2 (1) |",
-        "| Heuristic (paper) | — | 6.5 | — | — |",
-        "| VPG (paper) | — | 4.9 | — | — |",
-        "| Push-to-See (paper) | 23.5 | 75.0 | — | — |",
+        "| Heuristic | 2.0 | 66.7 | [20.8, 93.9] | 0.700 | 3.0 | 3 (3) |",
+        "| Push-DQN (ours) | 1.0 | 100.0 | [20.7, 100.0] | 0.900 | 1.0 | 2 (1) |",
+        "| Heuristic (paper) | — | 6.5 | — | — | — | — |",
+        "| VPG (paper) | — | 4.9 | — | — | — | — |",
+        "| Push-to-See (paper) | 23.5 | 75.0 | — | — | — | — |",
     ]
-    # The paper's figures for Task 2 are not in our notes: its rows are all dashes.
-    assert lines[t2 + 4 : t2 + 8] == [
-        "| Random | 1.5 | 50.0 | [9.5, 90.5] | 2 (2) |",
-        "| Heuristic (paper) | — | — | — | — |",
-        "| VPG (paper) | — | — | — | — |",
-        "| Push-to-See (paper) | — | — | — | — |",
+    # The paper's figures for Task 2 are not in our notes: the table says so.
+    assert lines[t2 + 4 : t2 + 7] == [
+        "| Random | 1.5 | 50.0 | [9.5, 90.5] | 0.550 | 4.5 | 2 (2) |",
+        "",
+        "The paper's figures for this cell are not in our notes.",
     ]
     assert render_table_md(summary()) == md  # deterministic
 
