@@ -196,10 +196,13 @@ def _cmd_play(args: argparse.Namespace) -> int:
     from maskrg.scorer import Scorer
     from pushdqn.benchmark import make_policy, policy_spec
     from pushdqn.env import EnvConfig, PushEnv
+    from pushdqn.heaps import HeapError
     from pushdqn.play import play
 
     spec = policy_spec(args.policy)  # a bad policy fails before anything is built
     heap = Path(args.heap) if args.heap else None
+    if heap is not None and not heap.is_file():
+        raise HeapError(f"no heap file {heap}: see data/benchmark/task1/ for the benchmark heaps")
     set_name = args.objects
     if heap is not None:
         set_name = json.loads(heap.read_text("utf-8")).get("object_set", set_name)
@@ -239,11 +242,16 @@ def _cmd_play(args: argparse.Namespace) -> int:
 
 def _cmd_eval_pushdqn(args: argparse.Namespace) -> int:
     from pipelines.evaluation import log_table, run_benchmark
-    from pushdqn.benchmark import policy_spec
+    from pushdqn.benchmark import BenchmarkError, policy_spec
 
     config = _load(args)
     # 'dqn' alone means the train-pushdqn run's network, which only the stage knows.
     policies = tuple(args.policy) or tuple(p for p in config.pushdqn_eval.policies if p != "dqn")
+    if not policies:
+        raise BenchmarkError(
+            "no policy to evaluate: pass --policy heuristic, --policy random or "
+            "--policy dqn:PATH/TO/last.pt ('dqn' alone is the stage's own network)"
+        )
     config = runner.replace_section(config, "pushdqn_eval", policies=policies)
     names = "+".join(policy_spec(p).slug for p in policies)
     out = Path(args.out or f"data/eval/pushdqn_{names}")

@@ -25,11 +25,25 @@ def heap_files(cfg: Any) -> list[Path]:
 
 
 def heap_input_hashes(config: Any) -> dict[str, str]:
-    """Fingerprint inputs: the content of every heap evaluated (a regenerated heap reruns)."""
-    return {
-        f"{heap.parent.name}/{heap.name}": hashlib.sha256(heap.read_bytes()).hexdigest()
-        for heap in heap_files(config.pushdqn_eval)
-    }
+    """Fingerprint inputs: the content of every heap evaluated (a regenerated heap reruns) and of
+    every Q-network named as dqn:PATH (a retrained one reruns)."""
+    from pushdqn.benchmark import BenchmarkError, file_sha256
+
+    cfg = config.pushdqn_eval
+    try:
+        hashes = {
+            f"{heap.parent.name}/{heap.name}": hashlib.sha256(heap.read_bytes()).hexdigest()
+            for heap in heap_files(cfg)
+        }
+    except BenchmarkError:
+        # `pipelines status` plans every stage: say "missing heaps" in the fingerprint and
+        # leave the error to the run, which explains how to make them.
+        hashes = {"missing heaps": str(cfg.heaps_dir)}
+    for spec in cfg.policies:
+        path = Path(spec[4:]).expanduser() if spec.startswith("dqn:") else None
+        if path is not None:
+            hashes[spec] = file_sha256(path) if path.is_file() else "missing"
+    return hashes
 
 
 def object_runs(config: Any, heaps: list[Path]) -> dict[str, Path]:
@@ -52,19 +66,38 @@ def run_benchmark(
     log: logging.Logger,
     progress=lambda done, total: None,
 ) -> dict:
-    from pushdqn.benchmark import EnvFactory, evaluate, policy_spec
+    from pipelines.cache import file_hash
+    from pipelines.config import to_plain
+    from pushdqn.benchmark import BenchmarkError, EnvFactory, evaluate, policy_spec
 
     cfg = config.pushdqn_eval
     policies = [policy_spec(p, dqn_checkpoint) for p in cfg.policies]  # bad names fail first
+    if not Path(scorer_checkpoint).is_file():
+        raise BenchmarkError(
+            f"no Mask-RG checkpoint at {scorer_checkpoint}: pass a train-maskrg "
+            "checkpoints/best.pt (`pipelines status` lists the runs)"
+        )
+    heaps = heap_files(cfg)
     factory = EnvFactory(
         scorer_checkpoint=Path(scorer_checkpoint),
-        objects_dirs=object_runs(config, heap_files(cfg)),
+        objects_dirs=object_runs(config, heaps),
         datagen=config.datagen,
         max_pushes=cfg.max_pushes,
         scorer_proposals=cfg.scorer_proposals,
+        camera_px=config.pushdqn.camera_px,
         device=cfg.device,
     )
-    return evaluate(cfg, policies, factory, out_dir, config.seed, log, progress)
+    # What the episodes depend on; resuming into a folder made with other values is refused.
+    speed_only = {"workers", "threads", "recordings"}
+    identity = {
+        "pushdqn_eval": {k: v for k, v in to_plain(cfg).items() if k not in speed_only},
+        "datagen": {k: v for k, v in to_plain(config.datagen).items() if k != "workers"},
+        "camera_px": config.pushdqn.camera_px,
+        "scorer_sha256": file_hash(Path(scorer_checkpoint)),
+        "policies": {p.slug: file_hash(p.checkpoint) if p.checkpoint else None for p in policies},
+        "heaps": heap_input_hashes(config),
+    }
+    return evaluate(cfg, policies, factory, out_dir, config.seed, log, progress, identity)
 
 
 def run_eval_pushdqn(ctx) -> None:

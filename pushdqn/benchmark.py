@@ -82,12 +82,37 @@ def policy_spec(spec: str, dqn_checkpoint: Path | None = None) -> PolicySpec:
         return PolicySpec(spec, "dqn", "Push-DQN", Path(dqn_checkpoint))
     if spec.startswith("dqn:"):
         path = Path(spec[4:]).expanduser()
-        if not path.is_file():
-            raise BenchmarkError(f"policy {spec!r}: no Q-network checkpoint at {path}")
-        digest = hashlib.sha256(str(path.resolve()).encode()).hexdigest()[:8]
-        return PolicySpec(spec, f"dqn-{digest}", f"Push-DQN ({path.parent.parent.name})", path)
+        check_q_checkpoint(path, spec)
+        # Named by content: a retrained or overwritten last.pt gets a folder of its own.
+        slug = f"dqn-{file_sha256(path)[:8]}"
+        return PolicySpec(spec, slug, f"Push-DQN ({path.parent.parent.name})", path)
     names = ", ".join([*BASELINES, "dqn", "dqn:CHECKPOINT"])
     raise BenchmarkError(f"unknown policy {spec!r}: use one of {names}")
+
+
+def file_sha256(path: Path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def check_q_checkpoint(path: Path, spec: str) -> None:
+    """Fail here, not in a worker: the file must be a train-pushdqn checkpoint."""
+    import torch
+
+    if not path.is_file():
+        raise BenchmarkError(f"policy {spec!r}: no Q-network checkpoint at {path}")
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=False)
+    except Exception as exc:  # a truncated or foreign file: say which and what to use instead
+        raise BenchmarkError(f"policy {spec!r}: {path} cannot be read ({exc})") from None
+    if not isinstance(state, dict) or not {"net", "trunk"} <= set(state):
+        raise BenchmarkError(
+            f"policy {spec!r}: {path} is not a train-pushdqn checkpoint (no 'net' and 'trunk'); "
+            "use data/runs/train-pushdqn/<run>/checkpoints/last.pt"
+        )
 
 
 class QPolicy:
@@ -101,8 +126,10 @@ class QPolicy:
 
         self.name = name
         self.device = resolve_device(device)
-        self.precision = resolve_precision("auto", self.device)
         state = torch.load(checkpoint, map_location=self.device, weights_only=False)
+        # The precision it acted with in training (bf16 and fp32 can pick different argmaxes).
+        trained = state.get("config", {}).get("precision", "auto")
+        self.precision = resolve_precision(trained, self.device)
         self.net = PushQNet(state["trunk"]).to(self.device)
         self.net.load_state_dict(state["net"])
         self.net.eval()
@@ -142,6 +169,7 @@ class EnvFactory:
     datagen: Any  # DatagenConfig (physics, workspace, renderer)
     max_pushes: int
     scorer_proposals: int = 300
+    camera_px: int = 0  # 0: the scorer's training size (as in training, pushdqn.camera_px)
     device: str = "auto"
 
     def __call__(self, object_set: str, condition: int):
@@ -156,7 +184,8 @@ class EnvFactory:
         mask, success = CONDITIONS[condition]
         proposals = (self.scorer_proposals, self.scorer_proposals)
         scorer = Scorer(self.scorer_checkpoint, mask, mask, device=self.device, proposals=proposals)
-        datagen_cfg = dataclasses.replace(self.datagen, image_size=int(scorer.meta["native_size"]))
+        camera_px = self.camera_px or int(scorer.meta["native_size"])
+        datagen_cfg = dataclasses.replace(self.datagen, image_size=camera_px)
         env_cfg = EnvConfig(max_pushes=self.max_pushes, success_threshold=success)
         return PushEnv(
             load_assets(Path(self.objects_dirs[object_set])), datagen_cfg, scorer, env_cfg
@@ -229,7 +258,7 @@ def plan(
                 copies[(policy.slug, cell, episode)] = source
                 if source != episode:
                     continue
-                in_strip_cell = cell == cfg.strip_cell
+                in_strip_cell = cell == cfg.figure_cell
                 jobs.append(
                     Job(
                         policy,
@@ -247,7 +276,7 @@ def plan(
 def recall_at(score: Any, iou: float = RECALL_IOU) -> float:
     """Objects matched with IoU above `iou`, over all objects dropped (the benchmark's mAR)."""
     n = int(score.n_objects)
-    return sum(v > iou for v in getattr(score, "ious", ())) / n if n else 1.0
+    return sum(v > iou for v in score.ious) / n if n else 1.0
 
 
 def _step_record(push: int, score: Any) -> dict:
@@ -268,12 +297,15 @@ def run_episode(
     seed: int,
     max_pushes: int,
     on_step: Callable[[int, dict, dict, Push | None], None] = lambda *a: None,
+    steps: list[dict] | None = None,
 ) -> tuple[list[dict], bool]:
     """Algorithm 1 on one heap: (per-push records, success). on_step(push, obs, info, action)
-    sees every state, the initial one (push 0, action None) included."""
+    sees every state, the initial one (push 0, action None) included. The records are appended
+    to `steps` as they happen, so a caller keeps them when a push raises."""
     rng = np.random.default_rng(seed)
     obs, info = env.reset(seed=seed, options={"heap": heap})
-    steps = [_step_record(0, env.last_score)]
+    steps = [] if steps is None else steps
+    steps.append(_step_record(0, env.last_score))
     on_step(0, obs, info, None)
     success = bool(info["already_solved"])
     while not success and len(steps) <= max_pushes:
@@ -358,10 +390,21 @@ def save_strip(path: Path, snaps: list) -> None:
 
 def execute(job: Job, env, policy: Policy, out_dir: Path, max_pushes: int) -> dict:
     """Run one job and write its record (last, so a record on disk means a finished episode)."""
+    from datagen.errors import SimulationError
+
     task, condition = job.task_condition
     observers = _Observers(env, job, out_dir)
     started = time.perf_counter()
-    steps, success = run_episode(env, policy, job.heap, job.seed, max_pushes, observers)
+    steps: list[dict] = []
+    error = None
+    try:
+        steps, success = run_episode(env, policy, job.heap, job.seed, max_pushes, observers, steps)
+    except SimulationError as exc:
+        if not steps:  # the heap itself did not load stably: nothing to blame a policy for
+            raise
+        # An unstable push is the policy's failure, recorded as such: raising would stop the
+        # whole benchmark, and on resume the same seeded episode would fail the same way.
+        success, error = False, str(exc)
     observers.close(out_dir)
     record = {
         "policy": job.policy.slug,
@@ -376,6 +419,8 @@ def execute(job: Job, env, policy: Policy, out_dir: Path, max_pushes: int) -> di
         "success": success,
         "pushes": len(steps) - 1,
         "max_pushes": max_pushes,
+        "deterministic": job.policy.deterministic,
+        "error": error,
         "seconds": round(time.perf_counter() - started, 2),
         "steps": steps,
     }
@@ -519,6 +564,31 @@ def collect(
     return records
 
 
+IDENTITY_FILE = "benchmark.json"
+
+
+def check_identity(out_dir: Path, identity: Mapping[str, Any]) -> None:
+    """Write out_dir/benchmark.json, or check that the episodes already there were made with the
+    same scorer, policies, heaps and settings (resuming would otherwise mix two benchmarks)."""
+    path = Path(out_dir) / IDENTITY_FILE
+    plain = json.loads(json.dumps(identity, default=str))
+    before = read_record(path)
+    if before is None:
+        if (Path(out_dir) / "episodes").exists():
+            raise BenchmarkError(
+                f"{out_dir} holds episodes but no {IDENTITY_FILE}: it is not a benchmark folder "
+                "this version can resume; use another --out or delete the folder"
+            )
+        _write_json(path, plain)
+        return
+    changed = sorted(k for k in plain.keys() | before.keys() if plain.get(k) != before.get(k))
+    if changed:
+        raise BenchmarkError(
+            f"{out_dir} holds episodes of another benchmark (different {', '.join(changed)}); "
+            "resuming would mix the two. Use another --out, or delete the folder to start over"
+        )
+
+
 def evaluate(
     cfg: PushDQNEvalConfig,
     policies: list[PolicySpec],
@@ -527,11 +597,18 @@ def evaluate(
     seed: int,
     log: logging.Logger,
     progress: Callable[[int, int], None] = lambda done, total: None,
+    identity: Mapping[str, Any] | None = None,
 ) -> dict:
-    """Run (or resume) the benchmark into out_dir and write its report; returns the summary."""
+    """Run (or resume) the benchmark into out_dir and write its report; returns the summary.
+    `identity` (what the episodes depend on: scorer, checkpoints, heaps, settings) is kept in
+    benchmark.json; resuming into a folder made with another identity is refused."""
     from pushdqn import metrics, report
 
     out_dir = Path(out_dir)
+    slugs = [p.slug for p in policies]
+    if len(set(slugs)) != len(slugs):
+        raise BenchmarkError(f"policies {[p.spec for p in policies]} name one policy twice")
+    check_identity(out_dir, {"seed": seed, **(identity or {})})
     jobs, copies = plan(cfg, policies, seed)
     log.info(
         "%d episodes to count (%d policies x %d cells x %d), %d to run",
@@ -564,7 +641,7 @@ def evaluate(
                 ]
             strips.append((policy.label, frames))
     if strips:
-        task, condition = parse_cell(cfg.strip_cell)
+        task, condition = parse_cell(cfg.figure_cell)
         report.plot_strip(
             strips,
             out_dir / "fig4_strip.png",

@@ -56,7 +56,11 @@ class PushDQNEvalConfig:
         300, "RPN proposals the scorer keeps (the training environment's setting by default)"
     )
     recordings: int = _help(1, "rerun recordings per policy: its first N episodes of strip_cell")
-    strip_cell: str = _help("task1:2", "cell of the Fig. 4 strip and of the recordings")
+    strip_cell: str = _help(
+        "",
+        "cell of the Fig. 4 strip and of the recordings ('': task1:2 if evaluated, else the "
+        "first cell)",
+    )
     strip_pushes: tuple[int, ...] = _help(
         (0, 5, 10, 20, 30), "pushes shown in the Fig. 4 strip (episode 0 of each policy)"
     )
@@ -69,11 +73,24 @@ class PushDQNEvalConfig:
             raise ValueError("policies must name at least one policy, e.g. ['heuristic']")
         if not self.cells:
             raise ValueError("cells must name at least one 'taskT:C' cell, e.g. ['task1:2']")
-        for cell in (*self.cells, self.strip_cell):
+        for cell in self.cells:
             parse_cell(cell)
+        if self.strip_cell and self.strip_cell not in self.cells:
+            raise ValueError(
+                f"strip_cell {self.strip_cell!r} is not evaluated: pick one of {list(self.cells)}"
+            )
         if len(set(self.policies)) != len(self.policies) or len(set(self.cells)) != len(self.cells):
             raise ValueError("policies and cells must not repeat")
         if self.episodes < 1 or self.max_pushes < 1 or self.workers < 1:
             raise ValueError("episodes, max_pushes and workers must be >= 1")
         if self.heaps < 0 or self.recordings < 0 or self.threads < 0:
             raise ValueError("heaps, recordings and threads must be >= 0")
+        if not all(0 <= p <= self.max_pushes for p in self.strip_pushes):
+            raise ValueError(f"strip_pushes must lie in [0, max_pushes={self.max_pushes}]")
+
+    @property
+    def figure_cell(self) -> str:
+        """The cell of the strip and the recordings."""
+        if self.strip_cell:
+            return self.strip_cell
+        return "task1:2" if "task1:2" in self.cells else self.cells[0]

@@ -5,10 +5,13 @@ Input is one record per finished episode (one JSON line of the benchmark run): p
 policy_label, cell, task, condition, episode, source_episode, heap, seed, success, pushes,
 max_pushes and `steps` (steps[0] is the state before any push, so len(steps) == pushes + 1).
 
-The confidence intervals use the number of *distinct* episodes (distinct source_episode values)
-as the sample size, not the number of records: a deterministic policy's episode on a heap is run
-once and copied to the other episodes on that heap, and copies are not independent samples.
-Counting them would make the intervals look tighter than the evidence allows.
+The confidence intervals use the number of *distinct* samples as the sample size, not the number
+of records: a stochastic policy's episodes are each a sample (distinct source_episode values), a
+deterministic policy's (record "deterministic": true) are one sample per heap, whether its
+episode on a heap was run once and copied or run again: repeating a deterministic episode adds
+no evidence. Means weigh every record; spreads are taken over the distinct samples' means with
+n_distinct - 1 degrees of freedom. The baselines' intervals therefore treat their episodes as
+independent given the fixed heaps, Push-DQN's treat the heaps as the samples.
 
 numpy only (no torch, no matplotlib), so the statistics can be recomputed anywhere.
 """
@@ -24,6 +27,8 @@ Z95 = 1.959963984540054  # two-sided 95 % quantile of the standard normal
 
 # summary curve name -> step key it is read from
 CURVES = {"mar85": "recall_85", "false_negatives": "n_false_neg", "score": "score"}
+# interval bounds a curve cannot leave (the normal approximation would)
+CURVE_BOUNDS = {"mar85": (0.0, 1.0), "false_negatives": (0.0, math.inf), "score": (-math.inf, 1.0)}
 
 
 def wilson_interval(p_hat: float, n: int, z: float = Z95) -> tuple[float, float]:
@@ -63,25 +68,39 @@ def carried_forward(values: Sequence[float], max_pushes: int) -> np.ndarray:
     return out
 
 
-def _mean_ci(samples: np.ndarray, n_distinct: int, z: float = Z95) -> tuple[np.ndarray, np.ndarray]:
-    """Mean over axis 0 and its normal-approximation interval half-width.
+def sample_id(record: dict) -> tuple:
+    """The independent sample a record belongs to (see the module docstring)."""
+    if record.get("deterministic"):
+        return ("heap", record["heap"])
+    return ("episode", record["source_episode"])
 
-    The sd is the sample sd (ddof=1) over all records; the standard error divides it by
-    sqrt(n_distinct), the independent sample size. With fewer than two distinct episodes there
-    is no spread to estimate, so the interval is the mean itself.
-    """
+
+def _mean_ci(
+    samples: np.ndarray, ids: list[tuple], z: float = Z95
+) -> tuple[np.ndarray, np.ndarray]:
+    """Mean over axis 0 (every record) and the normal-approximation half-width, from the spread
+    of the distinct samples' means (weighted by their record counts, n_distinct - 1 degrees of
+    freedom). With fewer than two distinct samples there is no spread: the interval is the mean."""
     mean = samples.mean(axis=0)
-    if n_distinct < 2 or samples.shape[0] < 2:
+    keys = list(dict.fromkeys(ids))
+    if len(keys) < 2:
         return mean, np.zeros_like(mean)
-    sd = samples.std(axis=0, ddof=1)
-    return mean, z * sd / math.sqrt(n_distinct)
+    index = np.array([keys.index(i) for i in ids])
+    weights = np.bincount(index, minlength=len(keys)).astype(float)
+    per_sample = np.stack([samples[index == k].mean(axis=0) for k in range(len(keys))])
+    n = len(keys)
+    var = (weights[:, None] * (per_sample - mean) ** 2).sum(axis=0) / weights.sum() * n / (n - 1)
+    return mean, z * np.sqrt(var) / math.sqrt(n)
 
 
-def _curve(samples: np.ndarray, n_distinct: int) -> dict:
-    mean, half = _mean_ci(samples, n_distinct)
+def _curve(samples: np.ndarray, ids: list[tuple], bounds: tuple[float, float]) -> dict:
+    mean, half = _mean_ci(samples, ids)
+    lo, hi = bounds
     return {
         "mean": [float(m) for m in mean],
-        "ci95": [[float(m - h), float(m + h)] for m, h in zip(mean, half, strict=True)],
+        "ci95": [
+            [float(max(lo, m - h)), float(min(hi, m + h))] for m, h in zip(mean, half, strict=True)
+        ],
     }
 
 
@@ -110,11 +129,12 @@ def summarize_cell(records: Iterable[dict]) -> dict:
                 f"episode {r['episode']}: {len(r['steps'])} steps for {r['pushes']} pushes "
                 "(expected pushes + 1: the initial state and one per push)"
             )
-    n_distinct = len({r["source_episode"] for r in records})
+    ids = [sample_id(r) for r in records]
+    n_distinct = len(set(ids))
     success = np.array([bool(r["success"]) for r in records])
     success_rate = float(success.mean())
     pushes = np.array([r["pushes"] if r["success"] else max_pushes for r in records], dtype=float)
-    avg, half = _mean_ci(pushes[:, None], n_distinct)
+    avg, half = _mean_ci(pushes[:, None], ids)
     out = {
         "policy_label": records[0]["policy_label"],
         "max_pushes": max_pushes,
@@ -124,13 +144,16 @@ def summarize_cell(records: Iterable[dict]) -> dict:
         "success_rate": success_rate,
         "success_ci95": list(wilson_interval(success_rate, n_distinct)),
         "avg_pushes": float(avg[0]),
-        "avg_pushes_ci95": [float(avg[0] - half[0]), float(avg[0] + half[0])],
+        "avg_pushes_ci95": [
+            float(max(0.0, avg[0] - half[0])),
+            float(min(max_pushes, avg[0] + half[0])),
+        ],
     }
     for name, key in CURVES.items():
         samples = np.stack(
             [carried_forward([s[key] for s in r["steps"]], max_pushes) for r in records]
         )
-        out[name] = _curve(samples, n_distinct)
+        out[name] = _curve(samples, ids, CURVE_BOUNDS[name])
     return out
 
 

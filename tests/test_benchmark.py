@@ -58,6 +58,7 @@ class OracleFactory:
     objects_dir: Path
     max_pushes: int
     fail_after_steps: int = 0
+    unstable: bool = False  # fail with a SimulationError (an unstable push) instead
 
     def __call__(self, object_set: str, condition: int):
         from datagen.objects import load_assets
@@ -75,6 +76,10 @@ class OracleFactory:
 
             def failing_step(action):
                 if budget[0] == 0:
+                    if self.unstable:
+                        from datagen.errors import SimulationError
+
+                        raise SimulationError("simulated blow-up: non-finite state")
                     raise KeyboardInterrupt("simulated kill")
                 budget[0] -= 1
                 return step(action)
@@ -110,7 +115,6 @@ def _cfg(heaps_dir: Path, **changes) -> PushDQNEvalConfig:
         episodes=3,
         heaps_dir=str(heaps_dir),
         max_pushes=3,
-        strip_cell="task1:2",
         strip_pushes=(0, 2),
         recordings=1,
         workers=1,
@@ -190,11 +194,54 @@ def test_an_interrupted_evaluation_resumes_to_the_same_table(
     )
 
 
+def test_a_half_written_record_is_run_again(uninterrupted, heaps_dir, blocks_run, tmp_path):
+    import shutil
+
+    out = tmp_path / "copy"
+    shutil.copytree(uninterrupted, out)
+    broken = out / "episodes" / "random" / "task2_cond1" / "ep001.json"
+    broken.write_text('{"policy": "random", "ce')  # a write cut short
+    (out / "table1.md").unlink()
+    _run(_cfg(heaps_dir), OracleFactory(blocks_run, 3), out)
+    assert json.loads(broken.read_text())["episode"] == 1
+    assert (out / "table1.md").read_text() == (uninterrupted / "table1.md").read_text()
+
+
+def test_resuming_into_another_benchmarks_folder_is_refused(uninterrupted, heaps_dir, blocks_run):
+    with pytest.raises(BenchmarkError, match="different seed"):
+        _run(_cfg(heaps_dir), OracleFactory(blocks_run, 3), uninterrupted, seed=1)
+
+
+def test_an_unstable_push_fails_the_episode_and_the_benchmark_goes_on(
+    heaps_dir, blocks_run, tmp_path
+):
+    cfg = _cfg(heaps_dir, policies=("heuristic",), cells=("task1:2",), episodes=2)
+    _run(cfg, OracleFactory(blocks_run, 3, fail_after_steps=1, unstable=True), tmp_path)
+    first = json.loads((tmp_path / "episodes/heuristic/task1_cond2/ep000.json").read_text())
+    assert first["error"] and "non-finite" in first["error"]
+    assert not first["success"] and first["pushes"] == 1  # the push before the blow-up
+    assert (tmp_path / "table1.md").is_file()
+
+
+def test_recall_at_085_counts_matches_above_the_iou_over_all_objects():
+    from types import SimpleNamespace
+
+    from pushdqn.benchmark import recall_at
+
+    # Matched at the condition's IoU (0.80 in Condition 1): only the 0.90 match counts at 0.85.
+    assert recall_at(SimpleNamespace(n_objects=4, ious=(0.82, 0.90, 0.0))) == 0.25
+
+
 def test_parallel_workers_give_the_serial_result(uninterrupted, heaps_dir, blocks_run, tmp_path):
     _run(_cfg(heaps_dir, workers=2), OracleFactory(blocks_run, 3), tmp_path)
     assert json.loads((tmp_path / "summary.json").read_text()) == json.loads(
         (uninterrupted / "summary.json").read_text()
     )
+
+
+def _episode(out: Path, slug: str, episode: int) -> dict:
+    path = out / "episodes" / slug / "task1_cond2" / f"ep{episode:03d}.json"
+    return {k: v for k, v in json.loads(path.read_text()).items() if k not in ("seconds", "seed")}
 
 
 def test_a_deterministic_dqn_policy_runs_once_per_heap(heaps_dir, blocks_run, tmp_path):
@@ -207,7 +254,8 @@ def test_a_deterministic_dqn_policy_runs_once_per_heap(heaps_dir, blocks_run, tm
     ckpt.parent.mkdir(parents=True)
     torch.save({"net": PushQNet("light").state_dict(), "trunk": "light", "iteration": 0}, ckpt)
     cfg = _cfg(heaps_dir, policies=(f"dqn:{ckpt}",), cells=("task1:2",), episodes=5, max_pushes=2)
-    jobs, copies = plan(cfg, [policy_spec(p) for p in cfg.policies], 0)
+    (spec,) = [policy_spec(p) for p in cfg.policies]
+    jobs, copies = plan(cfg, [spec], 0)
     assert [j.episode for j in jobs] == [0, 1] and len(copies) == 5
     summary = _run(cfg, OracleFactory(blocks_run, 2), tmp_path / "eval")
     (cell,) = summary["cells"]["task1:2"].values()
@@ -216,11 +264,23 @@ def test_a_deterministic_dqn_policy_runs_once_per_heap(heaps_dir, blocks_run, tm
         json.loads(x) for x in (tmp_path / "eval" / "episodes.jsonl").read_text().splitlines()
     ]
     assert [r["source_episode"] for r in records] == [0, 1, 0, 1, 0]
-    assert records[2]["steps"] == records[0]["steps"]
-    # Every push is a greedy push of the Q-map: an in-range action on each step.
-    for step in records[0]["steps"][1:]:
+    for step in records[0]["steps"][1:]:  # greedy pushes of the Q-map, in range
         direction, row, col = step["action"]
         assert 0 <= direction < 16 and 0 <= row < 224 and 0 <= col < 224
+
+    # What the copies stand for: run every episode, and the same heap gives the same episode
+    # (the seeds differ; a greedy policy does not use them).
+    again = tmp_path / "again"
+    summary = _run(
+        replace(cfg, episodes=4, dedupe_deterministic=False), OracleFactory(blocks_run, 2), again
+    )
+    assert len(list((again / "episodes").rglob("ep*.json"))) == 4
+    for a, b in ((0, 2), (1, 3)):
+        first, second = _episode(again, spec.slug, a), _episode(again, spec.slug, b)
+        assert first["steps"] == second["steps"] and first["heap"] == second["heap"]
+    assert _episode(again, spec.slug, 0)["steps"] == records[0]["steps"]
+    (cell,) = summary["cells"]["task1:2"].values()
+    assert cell["n_distinct"] == 2  # one sample per heap, run once or four times
 
 
 def test_bad_policies_and_missing_heaps_are_explained(tmp_path):
@@ -230,6 +290,11 @@ def test_bad_policies_and_missing_heaps_are_explained(tmp_path):
         policy_spec("dqn")
     with pytest.raises(BenchmarkError, match="no Q-network checkpoint"):
         policy_spec(f"dqn:{tmp_path / 'none.pt'}")
+    import torch
+
+    torch.save({"model": {}, "format": "maskrg-checkpoint/1"}, tmp_path / "maskrg.pt")
+    with pytest.raises(BenchmarkError, match="not a train-pushdqn checkpoint"):
+        policy_spec(f"dqn:{tmp_path / 'maskrg.pt'}")
     cfg = replace(_cfg(tmp_path), heaps_dir=str(tmp_path / "nowhere"))
     with pytest.raises(BenchmarkError, match="make_benchmark_heaps"):
         plan(cfg, [policy_spec("heuristic")], 0)
@@ -261,3 +326,60 @@ def test_smoke_benchmark_chain_from_empty_runs(tmp_path):
     records = (run_dir / "episodes.jsonl").read_text().splitlines()
     assert len(records) == 3 * 4 * 2  # policies x cells x episodes
     assert "Push-DQN" in (run_dir / "table1.md").read_text()
+
+
+def _untrained_maskrg(path: Path) -> Path:
+    """A Mask-RG checkpoint of an untrained R18 at 64 x 64 (the camera then renders 64 x 64)."""
+    from maskrg.checkpoint import model_meta, save_checkpoint
+    from maskrg.config import ModelConfig
+    from maskrg.data import Preprocessing
+    from maskrg.model import build_model
+
+    cfg = replace(
+        ModelConfig(),
+        backbone="resnet18_fpn",
+        rpn_pre_nms_top_n_test=50,
+        rpn_post_nms_top_n_test=50,
+        mask_head_layers=1,
+    )
+    model = build_model(cfg, 64)
+    meta = model_meta(cfg, 64, Preprocessing(0.45, 0.8))
+    save_checkpoint(path, {**meta, "model": model.state_dict()})
+    return path
+
+
+def test_the_cli_evaluates_a_policy_with_a_real_scorer_and_resumes(heaps_dir, tmp_path):
+    from pipelines import cli
+
+    ckpt = _untrained_maskrg(tmp_path / "maskrg.pt")
+    argv = [
+        "eval-pushdqn",
+        "--policy",
+        "random",
+        "--checkpoint",
+        str(ckpt),
+        "--out",
+        str(tmp_path / "out"),
+        "--preset",
+        "smoke",
+        *("--set", f"run_root={tmp_path / 'runs'}", "--set", f"cache_root={tmp_path / 'cache'}"),
+        *(
+            "--set",
+            f"pushdqn_eval.heaps_dir={heaps_dir}",
+            "--set",
+            'pushdqn_eval.cells=["task2:3"]',
+        ),
+        *("--set", "pushdqn_eval.episodes=2", "--set", "pushdqn_eval.max_pushes=2"),
+        *("--set", "pushdqn_eval.workers=1", "--set", "pushdqn_eval.strip_pushes=[0, 2]"),
+    ]
+    assert cli.main(argv) == 0
+    out = tmp_path / "out"
+    identity = json.loads((out / "benchmark.json").read_text())
+    assert identity["policies"] == {"random": None} and len(identity["scorer_sha256"]) == 64
+    table = (out / "table1.md").read_text()
+    assert "## Task 2, Condition 3 (mask threshold 0.85, success 0.90)" in table
+    assert "| Random |" in table and (out / "fig4_strip.png").is_file()
+    first = (out / "episodes.jsonl").read_text()
+    assert cli.main(argv) == 0  # everything on disk: nothing reruns, the same records
+    assert (out / "episodes.jsonl").read_text() == first
+    assert cli.main([*argv, "--set", "seed=5"]) == cli.EXIT_EXPECTED_ERROR  # another benchmark

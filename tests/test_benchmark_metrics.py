@@ -126,8 +126,9 @@ def test_summarize_cell_by_hand():
     assert s["success_ci95"] == pytest.approx([0.1500, 0.8500], abs=1e-4)
     # pushes counted [1, 3, 0, 3]: mean 1.75; sample sd sqrt(6.75 / 3) = 1.5; half z 1.5 / 2
     assert s["avg_pushes"] == pytest.approx(1.75)
-    assert s["avg_pushes_ci95"] == pytest.approx([1.75 - Z * 0.75, 1.75 + Z * 0.75])
-    assert s["avg_pushes_ci95"] == pytest.approx([0.28, 3.22], abs=1e-3)
+    # 1.75 + 1.47 = 3.22 is past the 3-push budget: the interval stops at 3.
+    assert s["avg_pushes_ci95"] == pytest.approx([1.75 - Z * 0.75, 3.0])
+    assert s["avg_pushes_ci95"][0] == pytest.approx(0.28, abs=1e-3)
 
     # carried forward: [.2 .6 .6 .6], [0 .1 .2 .3], [.8 .8 .8 .8], [.1 .2 .4 .4]
     assert s["mar85"]["mean"] == pytest.approx([0.275, 0.425, 0.5, 0.525])
@@ -155,19 +156,35 @@ def test_deterministic_copies_widen_the_intervals():
     assert (s["n_episodes"], s["n_distinct"], s["successes"]) == (4, 2, 2)
     # Wilson at p = 0.5 with n = 2, not 4: half = z sqrt(0.125 + z^2/16) / (1 + z^2/2) = 0.4055
     assert s["success_ci95"] == pytest.approx([0.0945, 0.9055], abs=1e-4)
-    # pushes [2, 2, 3, 3]: mean 2.5, sample sd sqrt(1/3), standard error over sqrt(2)
-    half = Z * np.sqrt(1 / 3) / np.sqrt(2)
+    # pushes [2, 2, 3, 3]: mean 2.5; the two samples' means 2 and 3 have sd sqrt(0.5), so the
+    # standard error is sqrt(0.5) / sqrt(2) = 0.5
+    half = Z * 0.5
     assert s["avg_pushes"] == pytest.approx(2.5)
-    assert s["avg_pushes_ci95"] == pytest.approx([2.5 - half, 2.5 + half])
-    assert half == pytest.approx(0.8002, abs=1e-4)
+    assert s["avg_pushes_ci95"] == pytest.approx([2.5 - half, 3.0])  # clipped at the budget
 
     # The same outcomes as four independent episodes: narrower intervals.
     independent = summarize_cell([dict(r, source_episode=r["episode"]) for r in copies])
     assert independent["n_distinct"] == 4
     assert independent["success_ci95"] == pytest.approx([0.1500, 0.8500], abs=1e-4)
-    lo_c, hi_c = s["avg_pushes_ci95"]
-    lo_i, hi_i = independent["avg_pushes_ci95"]
-    assert hi_c - lo_c == pytest.approx(np.sqrt(2) * (hi_i - lo_i))
+    lo_c, lo_i = s["avg_pushes_ci95"][0], independent["avg_pushes_ci95"][0]
+    # independent: sd sqrt(1/3) over 4 -> half Z sqrt(1/3) / 2, sqrt(3) times narrower
+    assert 2.5 - lo_i == pytest.approx(Z * np.sqrt(1 / 3) / 2)
+    assert 2.5 - lo_c == pytest.approx(np.sqrt(3) * (2.5 - lo_i))
+
+
+def test_a_deterministic_policy_is_one_sample_per_heap_even_when_rerun():
+    """dedupe_deterministic = false: the same deterministic episode run on each of its heap's
+    episodes is still one sample per heap."""
+    success = record(0, True, [0.1, 0.9], [5, 1], policy="dqn")
+    failure = record(1, False, [0.1] * 4, [5] * 4, policy="dqn")
+    rerun = [
+        dict(success if e % 2 == 0 else failure, episode=e, source_episode=e)
+        | {"heap": f"heap_{e % 2:02d}", "deterministic": True}
+        for e in range(4)
+    ]
+    s = summarize_cell(rerun)
+    assert (s["n_episodes"], s["n_distinct"]) == (4, 2)
+    assert s["success_ci95"] == pytest.approx([0.0945, 0.9055], abs=1e-4)
 
 
 def test_single_distinct_episode_has_point_intervals():
