@@ -1,0 +1,47 @@
+"""What a Push-DQN run learned: greedy against exploratory pushes per window of iterations, the
+episodes' success rate, and the Fig. 3 failure-rate curve, from the run's logs.
+
+    .venv/bin/python benchmarks/pushdqn_learning.py --run data/runs/train-pushdqn/<run>
+        [--window 500] [--out benchmarks/results/pushdqn_learning_cpu.json]
+
+Writes learning.png (and refreshes failure_rate.png) beside the logs; prints the JSON. Works on a
+run still in progress. Nothing is asserted; the figures go into the README.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+
+from maskrg.runlog import read_jsonl  # noqa: E402
+from pipelines.cache import write_json_atomic  # noqa: E402
+from pushdqn.learning import learning_summary, plot_learning  # noqa: E402
+from pushdqn.plots import plot_failure_rate  # noqa: E402
+from pushdqn.train import EPISODES_LOG, FAILURE_WINDOW, ITERATIONS_LOG  # noqa: E402
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--run", type=Path, required=True, help="a train-pushdqn run folder")
+    parser.add_argument("--window", type=int, default=500, help="iterations per window")
+    parser.add_argument("--out", type=Path, default=None)
+    args = parser.parse_args()
+    iterations = read_jsonl(args.run / ITERATIONS_LOG)
+    episodes = read_jsonl(args.run / EPISODES_LOG)
+    if not iterations:
+        raise SystemExit(f"{args.run / ITERATIONS_LOG} is missing or empty: is it a train run?")
+    summary = {"run": str(args.run), **learning_summary(iterations, episodes, args.window)}
+    plot_learning(summary, args.run / "learning.png")
+    plot_failure_rate(episodes, FAILURE_WINDOW, args.run / "failure_rate.png")
+    print(json.dumps(summary, indent=2))
+    if args.out:
+        write_json_atomic(args.out, summary)
+
+
+if __name__ == "__main__":
+    main()

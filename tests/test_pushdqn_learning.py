@@ -1,0 +1,70 @@
+"""The learning summary of a Push-DQN run, on hand-made logs."""
+
+from __future__ import annotations
+
+import pytest
+
+from pushdqn.learning import learning_summary, plot_learning
+
+
+def _it(i: int, explored: bool, reward: float, before: float, after: float) -> dict:
+    return {
+        "iteration": i,
+        "explored": explored,
+        "reward": reward,
+        "score_before": before,
+        "score_after": after,
+        "epsilon": 0.5,
+        "loss": 0.1 * i,
+    }
+
+
+def logs():
+    iterations = [
+        _it(1, False, -0.5, 0.0, 0.0),  # greedy into empty space
+        _it(2, True, 1.0, 0.0, 0.1),  # explored, M up 0.1
+        _it(3, False, 0.25, 0.1, 0.15),  # greedy, M up 0.05
+        _it(4, False, -0.5, 0.15, 0.15),  # window 2: greedy into empty space
+        _it(5, True, -0.25, 0.15, 0.10),  # explored, M down 0.05
+    ]
+    episodes = [
+        {"iteration": 3, "pushes": 3, "success": True},
+        {"iteration": 5, "pushes": 2, "success": False},
+    ]
+    return iterations, episodes
+
+
+def test_windows_split_greedy_and_explored_pushes():
+    s = learning_summary(*logs(), window=3)
+    assert (s["iterations"], s["episodes"], len(s["windows"])) == (5, 2, 2)
+    first, second = s["windows"]
+    assert first["iterations"] == [1, 3] and second["iterations"] == [4, 5]
+    assert first["greedy"] == {
+        "pushes": 2,
+        "no_change_rate": 0.5,
+        "mean_reward": pytest.approx(-0.125),
+        "mean_delta_m": pytest.approx(0.025),
+    }
+    assert first["explored"]["pushes"] == 1 and first["explored"]["mean_delta_m"] == 0.1
+    assert first["mean_loss"] == pytest.approx(0.2)
+    assert (first["episodes"], first["success_rate"], first["mean_pushes"]) == (1, 1.0, 3.0)
+    assert second["greedy"]["no_change_rate"] == 1.0
+    assert second["explored"]["mean_delta_m"] == pytest.approx(-0.05)
+    assert (second["episodes"], second["success_rate"]) == (1, 0.0)
+
+
+def test_an_empty_kind_has_no_rates_and_the_plot_still_draws(tmp_path):
+    iterations = [_it(1, False, -0.5, 0.0, 0.0)]
+    s = learning_summary(iterations, [], window=10)
+    (w,) = s["windows"]
+    assert w["explored"] == {
+        "pushes": 0,
+        "no_change_rate": None,
+        "mean_reward": None,
+        "mean_delta_m": None,
+    }
+    assert w["success_rate"] is None
+    plot_learning(s, tmp_path / "learning.png")
+    assert (tmp_path / "learning.png").stat().st_size > 1000
+    with pytest.raises(ValueError, match="window"):
+        learning_summary(iterations, [], window=0)
