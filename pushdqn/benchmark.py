@@ -419,6 +419,7 @@ def execute(job: Job, env, policy: Policy, out_dir: Path, max_pushes: int) -> di
         "success": success,
         "pushes": len(steps) - 1,
         "max_pushes": max_pushes,
+        "success_threshold": CONDITIONS[condition][1],
         "deterministic": job.policy.deterministic,
         "error": error,
         "seconds": round(time.perf_counter() - started, 2),

@@ -27,6 +27,8 @@ Z95 = 1.959963984540054  # two-sided 95 % quantile of the standard normal
 
 # summary curve name -> step key it is read from
 CURVES = {"mar85": "recall_85", "false_negatives": "n_false_neg", "score": "score"}
+# Lower success thresholds evaluated from the same episodes (see threshold_sweep).
+SWEEP_THRESHOLDS = (0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8)
 # interval bounds a curve cannot leave (the normal approximation would)
 CURVE_BOUNDS = {"mar85": (0.0, 1.0), "false_negatives": (0.0, math.inf), "score": (-math.inf, 1.0)}
 
@@ -154,7 +156,52 @@ def summarize_cell(records: Iterable[dict]) -> dict:
             [carried_forward([s[key] for s in r["steps"]], max_pushes) for r in records]
         )
         out[name] = _curve(samples, ids, CURVE_BOUNDS[name])
+    out["final_score_mean"] = out["score"]["mean"][-1]
+    if "success_threshold" in records[0]:
+        threshold = float(_check_shared(records, "success_threshold"))
+        out["success_threshold"] = threshold
+        out["sweep"] = threshold_sweep(records, ids, threshold, max_pushes)
     return out
+
+
+def first_push_above(record: dict, threshold: float) -> int | None:
+    """The first push after which M exceeds `threshold` (0: the heap already did), or None."""
+    for step in record["steps"]:
+        if step["score"] > threshold:
+            return int(step["push"])
+    return None
+
+
+def threshold_sweep(
+    records: list[dict], ids: list[tuple], success_threshold: float, max_pushes: int
+) -> list[dict]:
+    """Success rate and average pushes had the episodes stopped at a lower success threshold.
+
+    Exact, not a model: no policy sees the threshold, so an episode's pushes up to the first
+    one that lifts M above a lower threshold are the pushes it would have made had it stopped
+    there. Thresholds above the run's own are not computable (a success stopped the episode)
+    and are left out; the run's own threshold is the last entry and repeats the table's figures.
+    """
+    rows = []
+    for threshold in (*[t for t in SWEEP_THRESHOLDS if t < success_threshold], success_threshold):
+        firsts = [first_push_above(r, threshold) for r in records]
+        success = np.array([f is not None for f in firsts])
+        pushes = np.array([max_pushes if f is None else f for f in firsts], float)
+        rate = float(success.mean())
+        avg, half = _mean_ci(pushes[:, None], ids)
+        rows.append(
+            {
+                "threshold": float(threshold),
+                "success_rate": rate,
+                "success_ci95": list(wilson_interval(rate, len(set(ids)))),
+                "avg_pushes": float(avg[0]),
+                "avg_pushes_ci95": [
+                    float(max(0.0, avg[0] - half[0])),
+                    float(min(max_pushes, avg[0] + half[0])),
+                ],
+            }
+        )
+    return rows
 
 
 def summarize(records: Iterable[dict]) -> dict:

@@ -117,7 +117,29 @@ def render_table_md(summary: dict) -> str:
             )
         if cell not in PAPER_TABLE1:
             lines += ["", "The paper's figures for this cell are not in our notes."]
+        lines += _sweep_lines(summary["cells"][cell])
     return "\n".join(lines) + "\n"
+
+
+def _sweep_lines(by_policy: dict) -> list[str]:
+    """Success % at lower thresholds, from the same episodes (metrics.threshold_sweep)."""
+    sweeps = {s["policy_label"]: s["sweep"] for s in by_policy.values() if "sweep" in s}
+    if not sweeps:
+        return []
+    thresholds = [row["threshold"] for row in next(iter(sweeps.values()))]
+    lines = [
+        "",
+        "Success % had each episode stopped at the first push with M above a lower threshold "
+        "(the same episodes, exact: no policy sees the threshold); the last column is the "
+        "condition's own:",
+        "",
+        "| Method | " + " | ".join(f"M > {t:.2f}" for t in thresholds) + " |",
+        "|---|" + "---:|" * len(thresholds),
+    ]
+    for label, rows in sweeps.items():
+        cells = [f"{100 * r['success_rate']:.1f}" for r in rows]
+        lines.append(f"| {_md_escape(label)} | " + " | ".join(cells) + " |")
+    return lines
 
 
 def _write_text_atomic(path: Path, text: str) -> None:
@@ -174,9 +196,36 @@ def _plot_curve(by_policy: dict, cell: str, curve: str, ylabel: str, path: Path)
     _save_figure(fig, path)
 
 
+def _plot_sweep(by_policy: dict, cell: str, path: Path) -> None:
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for s in by_policy.values():
+        rows = s["sweep"]
+        t = np.array([r["threshold"] for r in rows])
+        rate = np.array([r["success_rate"] for r in rows])
+        ci = np.array([r["success_ci95"] for r in rows])
+        ax.errorbar(
+            t,
+            100 * rate,
+            yerr=100 * np.abs(ci.T - rate),
+            marker="o",
+            capsize=3,
+            label=s["policy_label"],
+        )
+    ax.set(
+        xlabel="success threshold on M",
+        ylabel="success % (95 % Wilson interval)",
+        ylim=(-2, 102),
+        title=f"{cell_caption(cell)}\nsuccess had episodes stopped at a lower threshold",
+    )
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    _save_figure(fig, path)
+
+
 def plot_curves(summary: dict, out_dir: Path) -> list[Path]:
     """Per cell: fig5_<cell>.png (mAR@.85 per push) and fig6_<cell>.png (false negatives per
-    push), one line per policy with its shaded 95 % band. Returns the written paths."""
+    push), one line per policy with its shaded 95 % band, and sweep_<cell>.png (success rate
+    at lower thresholds) when the records carry their success threshold. Returns the paths."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     written = []
@@ -188,6 +237,10 @@ def plot_curves(summary: dict, out_dir: Path) -> list[Path]:
         ):
             path = out_dir / f"fig{fig_no}_{slug}.png"
             _plot_curve(by_policy, cell, curve, ylabel, path)
+            written.append(path)
+        if all("sweep" in s for s in by_policy.values()):
+            path = out_dir / f"sweep_{slug}.png"
+            _plot_sweep(by_policy, cell, path)
             written.append(path)
     return written
 

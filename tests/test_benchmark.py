@@ -148,6 +148,8 @@ def test_an_evaluation_writes_every_output(uninterrupted):
         "fig6_task1_cond2.png",
         "fig5_task2_cond1.png",
         "fig6_task2_cond1.png",
+        "sweep_task1_cond2.png",
+        "sweep_task2_cond1.png",
         "fig4_strip.png",
         "strips/heuristic.npz",
         "strips/random.npz",

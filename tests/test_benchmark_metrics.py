@@ -243,3 +243,33 @@ def test_summarize_groups_in_first_seen_order_and_is_json():
     assert summary["cells"]["task1:2"]["heuristic"] == summarize_cell(heuristic_records())
     assert json.loads(json.dumps(summary)) == summary
     assert summarize([]) == {"cells": {}}
+
+
+def test_threshold_sweep_stops_each_episode_at_its_first_crossing():
+    recs = [
+        record(0, True, [0.1] * 3, [5] * 3, [0.1, 0.5, 0.9]),
+        record(1, False, [0.1] * 4, [5] * 4, [0.1, 0.3, 0.45, 0.6]),
+        record(2, False, [0.1] * 4, [5] * 4, [0.25] * 4),
+    ]
+    s = summarize_cell([dict(r, success_threshold=0.85) for r in recs])
+    sweep = {row["threshold"]: row for row in s["sweep"]}
+    assert list(sweep) == [0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.85]
+    # first pushes above the threshold (None: never, counted as the 3-push budget)
+    expected = {
+        0.2: ([1, 1, 0], 3),
+        0.3: ([1, 2, None], 2),  # 0.3 is not above 0.3
+        0.4: ([1, 2, None], 2),
+        0.5: ([2, 3, None], 2),
+        0.6: ([2, None, None], 1),
+        0.8: ([2, None, None], 1),
+        0.85: ([2, None, None], 1),
+    }
+    for threshold, (firsts, successes) in expected.items():
+        pushes = [3 if f is None else f for f in firsts]
+        assert sweep[threshold]["success_rate"] == pytest.approx(successes / 3), threshold
+        assert sweep[threshold]["avg_pushes"] == pytest.approx(sum(pushes) / 3), threshold
+    # The condition's own threshold repeats the table's figures.
+    assert sweep[0.85]["success_rate"] == s["success_rate"]
+    assert sweep[0.85]["avg_pushes"] == pytest.approx(s["avg_pushes"])
+    assert s["success_threshold"] == 0.85
+    assert s["final_score_mean"] == pytest.approx((0.9 + 0.6 + 0.25) / 3)

@@ -183,3 +183,27 @@ def test_strip_frame_rejects_non_rgb_uint8():
         StripFrame(push=0, image=np.zeros((8, 8), np.uint8), score=0.0, n_false_neg=0)
     with pytest.raises(ValueError, match="H x W x 3 uint8"):
         StripFrame(push=0, image=np.zeros((8, 8, 3), np.float32), score=0.0, n_false_neg=0)
+
+
+def test_the_sweep_table_and_figure_follow_the_records(tmp_path):
+    recs = [
+        dict(
+            record("random", "Random", "task1:3", 0, False, [0.1, 0.2, 0.3, 0.35]),
+            success_threshold=0.9,
+        ),
+        dict(record("random", "Random", "task1:3", 1, True, [0.1, 0.95]), success_threshold=0.9),
+    ]
+    for r in recs:  # scores rise with recall: 0.0, 0.1, 0.2, 0.25 and 0.0, 0.85
+        assert r["steps"][0]["score"] == pytest.approx(0.0)
+    s = summarize(recs)
+    md = render_table_md(s)
+    header = (
+        "| Method | "
+        + " | ".join(f"M > {t:.2f}" for t in (0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9))
+        + " |"
+    )
+    assert header in md
+    # episode 0 crosses 0.2 at push 3 (0.25), never 0.3; episode 1 everything below 0.85
+    assert "| Random | 100.0 | 50.0 | 50.0 | 50.0 | 50.0 | 50.0 | 50.0 | 0.0 |" in md
+    written = plot_curves(s, tmp_path)
+    assert tmp_path / "sweep_task1_cond3.png" in written
