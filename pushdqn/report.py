@@ -90,8 +90,8 @@ def render_table_md(summary: dict) -> str:
         "# Table I: pushing benchmark",
         "",
         "Average actions: a failure counts the whole push budget. 95 % CI: Wilson interval of "
-        "the success rate, with the number of distinct episodes as the sample size (copies of a "
-        "deterministic policy's episode are not independent). mAR@.85 and FN: mean recall at IoU "
+        "the success rate; the sample size is the number of distinct samples (an episode of a "
+        "stochastic policy, a heap of a deterministic one). mAR@.85 and FN: mean recall at IoU "
         "0.85 and false negatives after the last push, carried forward after a success.",
     ]
     for cell, rows in table_rows(summary).items():
