@@ -15,7 +15,7 @@ from pipelines import cache, cli, runner
 from pipelines.config import load_config
 from pipelines.stages import STAGES
 
-BUILT = {"objects", "datagen", "train-maskrg", "eval-maskrg", "train-pushdqn"}
+BUILT = {"objects", "datagen", "train-maskrg", "eval-maskrg", "train-pushdqn", "eval-pushdqn"}
 
 
 @pytest.fixture(autouse=True)
@@ -76,9 +76,10 @@ def test_config_all_round_trips(tmp_path, capsys):
     assert load_config("smoke", files=[path]) == load_config("cpu")
 
 
-def test_config_of_unbuilt_stage(capsys):
-    assert cli.main(["config", "eval-pushdqn"]) == 0
-    assert "no config section yet" in capsys.readouterr().out
+def test_config_of_the_benchmark_stage(capsys):
+    assert cli.main(["config", "eval-pushdqn", "--preset", "smoke"]) == 0
+    out = capsys.readouterr().out
+    assert "[pushdqn_eval]" in out and 'heaps_dir = "data/benchmark/smoke"' in out
 
 
 def test_status_json_all_missing(tmp_path, capsys):
@@ -105,17 +106,7 @@ def test_status_text_shows_partial_progress(tmp_path, capsys):
     assert "(3/9 objects)" in lines["objects"]
     assert lines["datagen"].split()[1] == "missing"
     assert lines["train-maskrg"].split()[1] == "missing"
-    assert lines["eval-pushdqn"].split()[1:3] == ["not", "built"]
-
-
-def test_run_unbuilt_stage_is_an_expected_error(tmp_path, capsys):
-    assert cli.main(["run", "eval-pushdqn", "--set", f"run_root={runs(tmp_path)}"]) == 2
-    captured = capsys.readouterr()
-    assert captured.out == ""
-    err = captured.err.strip()
-    assert err.startswith("error: stage 'eval-pushdqn' is not built yet")
-    assert "\n\n" not in err and "Traceback" not in err
-    assert list(tmp_path.iterdir()) == []
+    assert lines["eval-pushdqn"].split()[1] == "missing"
 
 
 @pytest.mark.parametrize(
@@ -159,14 +150,14 @@ def test_complete_stages_are_skipped(tmp_path, capsys):
 
 def test_console_script_module_runs(tmp_path):
     result = subprocess.run(
-        [sys.executable, "-m", "pipelines.cli", "run", "eval-pushdqn"],
+        [sys.executable, "-m", "pipelines.cli", "run", "eval-pushdq"],
         capture_output=True,
         text=True,
         cwd=tmp_path,
         timeout=60,
     )
     assert result.returncode == 2
-    # Checked before any upstream stage runs: nothing is written.
-    assert result.stderr.startswith("error: stage 'eval-pushdqn' is not built yet")
+    # Checked before any stage runs: nothing is written.
+    assert result.stderr.startswith("error: unknown stage 'eval-pushdq'")
     assert "Traceback" not in result.stderr
     assert list(tmp_path.iterdir()) == []

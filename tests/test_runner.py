@@ -197,11 +197,14 @@ def test_unknown_stage_lists_stages(tmp_path):
         run_stage(STAGES, smoke(tmp_path), "nope", echo=lambda line: None)
 
 
-@pytest.mark.parametrize("name", ["eval-pushdqn"])
-def test_unbuilt_stage_runs_nothing(tmp_path, name):
+def test_a_stage_with_an_unbuilt_upstream_runs_nothing(tmp_path):
+    # Every stage of the toolkit is built; a registry with a planned one behaves like this.
+    planned = StageRegistry(
+        [*STAGES, Stage("future", "a stage planned in the tracker", upstream=("datagen",))]
+    )
     lines: list[str] = []
-    with pytest.raises(StageError, match="not built yet"):
-        run_stage(STAGES, smoke(tmp_path), name, echo=lines.append)
+    with pytest.raises(StageError, match="'future' is not built yet"):
+        run_stage(planned, smoke(tmp_path), "future", echo=lines.append)
     assert lines == []
     assert not (tmp_path / "runs").exists()
 
