@@ -77,3 +77,26 @@ def maskrg_dataset(tmp_path_factory) -> Path:
     cfg = config_mod.load_config("smoke", overrides=maskrg_dataset_overrides(root))
     plan = runner.run_stage(STAGES, cfg, "datagen", echo=lambda _: None)
     return plan[-1].run_dir / "dataset"
+
+
+def untrained_maskrg_checkpoint(path: Path) -> Path:
+    """A Mask-RG checkpoint of an untrained R18 at 64 x 64 (50 proposals, one mask-head layer)."""
+    from dataclasses import replace
+
+    from maskrg.checkpoint import model_meta, save_checkpoint
+    from maskrg.config import ModelConfig
+    from maskrg.data import Preprocessing
+    from maskrg.model import build_model
+
+    cfg = replace(
+        ModelConfig(),
+        backbone="resnet18_fpn",
+        rpn_pre_nms_top_n_test=50,
+        rpn_post_nms_top_n_test=50,
+        mask_head_layers=1,
+    )
+    model = build_model(cfg, 64)
+    save_checkpoint(
+        path, {**model_meta(cfg, 64, Preprocessing(0.45, 0.8)), "model": model.state_dict()}
+    )
+    return path

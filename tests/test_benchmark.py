@@ -21,7 +21,7 @@ from pushdqn.benchmark import BenchmarkError, evaluate, plan, policy_spec
 from pushdqn.config import CONDITIONS
 from pushdqn.eval_config import PushDQNEvalConfig
 from pushdqn.heaps import heap_document, save_heap
-from tests.conftest import tiny_datagen_config
+from tests.conftest import tiny_datagen_config, untrained_maskrg_checkpoint
 
 ORACLE_GAP_PX = 3
 
@@ -330,30 +330,10 @@ def test_smoke_benchmark_chain_from_empty_runs(tmp_path):
     assert "Push-DQN" in (run_dir / "table1.md").read_text()
 
 
-def _untrained_maskrg(path: Path) -> Path:
-    """A Mask-RG checkpoint of an untrained R18 at 64 x 64 (the camera then renders 64 x 64)."""
-    from maskrg.checkpoint import model_meta, save_checkpoint
-    from maskrg.config import ModelConfig
-    from maskrg.data import Preprocessing
-    from maskrg.model import build_model
-
-    cfg = replace(
-        ModelConfig(),
-        backbone="resnet18_fpn",
-        rpn_pre_nms_top_n_test=50,
-        rpn_post_nms_top_n_test=50,
-        mask_head_layers=1,
-    )
-    model = build_model(cfg, 64)
-    meta = model_meta(cfg, 64, Preprocessing(0.45, 0.8))
-    save_checkpoint(path, {**meta, "model": model.state_dict()})
-    return path
-
-
 def test_the_cli_evaluates_a_policy_with_a_real_scorer_and_resumes(heaps_dir, tmp_path):
     from pipelines import cli
 
-    ckpt = _untrained_maskrg(tmp_path / "maskrg.pt")
+    ckpt = untrained_maskrg_checkpoint(tmp_path / "maskrg.pt")
     argv = [
         "eval-pushdqn",
         "--policy",

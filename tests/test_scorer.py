@@ -124,26 +124,10 @@ def test_matching_uses_each_side_once():
 
 
 def test_the_scorer_runs_a_checkpoint_on_a_depth_image(tmp_path):
-    from dataclasses import replace
-
-    from maskrg.checkpoint import model_meta, save_checkpoint
-    from maskrg.config import ModelConfig
-    from maskrg.data import Preprocessing
-    from maskrg.model import build_model
     from maskrg.scorer import Scorer
+    from tests.conftest import untrained_maskrg_checkpoint
 
-    cfg = replace(
-        ModelConfig(),
-        backbone="resnet18_fpn",
-        rpn_pre_nms_top_n_test=50,
-        rpn_post_nms_top_n_test=50,
-        mask_head_layers=1,
-    )
-    model = build_model(cfg, 64)
-    save_checkpoint(
-        tmp_path / "m.pt",
-        {**model_meta(cfg, 64, Preprocessing(0.45, 0.8)), "model": model.state_dict()},
-    )
+    untrained_maskrg_checkpoint(tmp_path / "m.pt")
     ids = np.zeros((64, 64), np.int32)
     ids[10:30, 10:30] = 1
     depth = np.where(ids > 0, 0.70, 0.75).astype(np.float32)
