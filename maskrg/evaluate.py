@@ -28,7 +28,6 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
-import cv2
 import matplotlib.pyplot as plt
 import numpy as np
 import torch
@@ -41,6 +40,7 @@ from maskrg.config import MaskRGEvalConfig
 from maskrg.data import DepthCocoDataset
 from maskrg.inference import coco_results, prepare_for_inference, timed_predict
 from maskrg.model import resolve_device, resolve_precision, set_score_threshold, set_threads
+from maskrg.overlay import FALSE_POSITIVE_SCORE, MATCH_COLOURS, overlay_rgb
 from maskrg.plots import save_figure
 
 IOU_TYPES: tuple[cocoeval.IouType, ...] = ("segm", "bbox")
@@ -49,11 +49,7 @@ MAX_DETS = 100  # COCO's maxDets: the recall tables see the detections AR100 see
 VISIBLE_BUCKETS = ((0.0, 0.2), (0.2, 0.4), (0.4, 0.6), (0.6, 0.8), (0.8, 1.0))
 UNKNOWN = "unknown"
 OVERLAY_IOU = 0.5  # the paper's figures: an object is found when a detection covers it at IoU .5
-FALSE_POSITIVE_SCORE = 0.5  # unmatched detections drawn as false positives from this confidence
 PR_SEGM_IOUS = (0.5, 0.75, 0.85)
-OVERLAY_SIDE_PX = 512  # overlays are upscaled (nearest) to about this side so outlines stay visible
-# Matched detections take tab10's colours without its red (missed objects) and grey (the depth).
-MATCH_COLOURS = tuple(plt.get_cmap("tab10")(k)[:3] for k in (0, 1, 2, 4, 5, 6, 8, 9))
 
 
 @dataclass
@@ -426,55 +422,6 @@ def plot_recall_by_type(rows: Sequence[dict], ious: Sequence[float], path: Path)
     ax.legend(fontsize=8)
     ax.grid(axis="y", alpha=0.3)
     save_figure(fig, path)
-
-
-def _depth_grey(depth_m: np.ndarray) -> np.ndarray:
-    """H x W x 3 in [0, 1]: nearer is brighter, scaled to the image's own depth range; missing
-    returns are black."""
-    valid = depth_m > 0
-    grey = np.zeros(depth_m.shape, np.float32)
-    if valid.any():
-        lo, hi = np.percentile(depth_m[valid], [1, 99])
-        near = 1.0 - np.clip((depth_m - lo) / max(hi - lo, 1e-6), 0, 1)
-        grey = np.where(valid, 0.15 + 0.7 * near, 0.0)
-    return np.repeat(grey[..., None], 3, axis=2).astype(np.float32)
-
-
-def _outline(mask: np.ndarray, width: int) -> np.ndarray:
-    m = mask.astype(np.uint8)
-    kernel = np.ones((2 * width + 1, 2 * width + 1), np.uint8)
-    return (m > 0) & (cv2.erode(m, kernel) == 0)
-
-
-def _upscale(a: np.ndarray, s: int) -> np.ndarray:
-    return np.repeat(np.repeat(a, s, axis=-2), s, axis=-1) if s > 1 else a
-
-
-def overlay_rgb(
-    depth_m: np.ndarray,
-    gt_masks: np.ndarray,
-    dt_masks: np.ndarray,
-    owner: np.ndarray,
-    scores: np.ndarray,
-) -> np.ndarray:
-    """The paper-style overlay: matched detections in translucent colours with outlines, missed GT
-    filled red, unmatched confident detections outlined yellow. owner: per GT its detection or -1."""
-    s = max(1, OVERLAY_SIDE_PX // max(depth_m.shape))
-    rgb = _upscale(_depth_grey(depth_m).transpose(2, 0, 1), s).transpose(1, 2, 0)
-    matched = sorted({int(d) for d in owner if d >= 0})
-    for k, d in enumerate(matched):
-        mask = _upscale(dt_masks[d], s).astype(bool)
-        colour = np.asarray(MATCH_COLOURS[k % len(MATCH_COLOURS)], np.float32)
-        rgb[mask] = 0.55 * rgb[mask] + 0.45 * colour
-        rgb[_outline(mask, max(1, s // 2))] = colour
-    for g in np.flatnonzero(owner < 0):
-        mask = _upscale(gt_masks[g], s).astype(bool)
-        rgb[mask] = 0.35 * rgb[mask] + 0.65 * np.array([0.9, 0.05, 0.05], np.float32)
-    unmatched = set(range(len(scores))) - set(matched)
-    for d in sorted(unmatched):
-        if scores[d] >= FALSE_POSITIVE_SCORE:
-            rgb[_outline(_upscale(dt_masks[d], s).astype(bool), max(1, s // 2))] = (1.0, 0.9, 0.0)
-    return np.clip(rgb, 0, 1)
 
 
 def draw_overlay(

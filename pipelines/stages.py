@@ -66,7 +66,7 @@ EVAL_PUSHDQN_MODULES = TRAIN_PUSHDQN_MODULES + (
     "pushdqn.metrics",
     "pushdqn.play",
     "pushdqn.report",
-    "maskrg.evaluate",
+    "maskrg.overlay",
     "pipelines.evaluation",
 )
 

@@ -19,8 +19,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import rerun as rr  # noqa: E402
 
-from maskrg.evaluate import overlay_rgb  # noqa: E402
 from maskrg.inference import Prediction  # noqa: E402
+from maskrg.overlay import overlay_rgb  # noqa: E402
 from pushdqn.actions import Policy, Push  # noqa: E402
 from pushdqn.env import PushEnv  # noqa: E402
 

@@ -564,3 +564,56 @@ def test_train_pushdqn_fingerprints_every_module_training_imports():
     )
     assert "datagen" in TRAIN_PUSHDQN_MODULES
     assert not {"pushdqn.play", "pushdqn.benchmark", "maskrg.evaluate"} & set(TRAIN_PUSHDQN_MODULES)
+
+
+def _project_imports(module: str) -> set[str]:
+    """Every project module `module`'s source imports, at the top or inside a function."""
+    import ast
+    import importlib.util
+
+    spec = importlib.util.find_spec(module)
+    assert spec is not None and spec.origin is not None, module
+    tree = ast.parse(Path(spec.origin).read_text())
+    names: set[str] = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            names.update(a.name for a in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            names.add(node.module)
+            # `from maskrg import cocoeval` imports a module, not a name.
+            names.update(f"{node.module}.{a.name}" for a in node.names)
+    project = {n for n in names if n.split(".")[0] in ("maskrg", "pushdqn", "pipelines")}
+    return {n for n in project if _is_module(n)}
+
+
+def _is_module(name: str) -> bool:
+    import importlib.util
+
+    try:
+        return importlib.util.find_spec(name) is not None
+    except ModuleNotFoundError:  # `maskrg.inference.Prediction`: a name inside a module
+        return False
+
+
+def test_eval_pushdqn_fingerprints_every_module_the_benchmark_imports():
+    from pipelines.stages import EVAL_PUSHDQN_MODULES, TRAIN_PUSHDQN_MODULES
+
+    # The benchmark imports lazily (inside functions), so the imports are read from the source,
+    # following them from module to module. Exempt: packages' __init__, the stage framework and
+    # the plot style, which cannot change what an episode computes.
+    exempt = {"maskrg", "maskrg.errors", "pushdqn", "pushdqn.plots", "pipelines"}
+    exempt |= {f"pipelines.{m}" for m in ("cache", "config", "errors", "runner", "stages")}
+    listed = set(EVAL_PUSHDQN_MODULES)
+    todo = [m for m in EVAL_PUSHDQN_MODULES if m != "datagen"]
+    seen: set[str] = set()
+    while todo:
+        module = todo.pop()
+        if module in seen:
+            continue
+        seen.add(module)
+        todo.extend(_project_imports(module) - exempt)
+    assert seen - exempt <= listed, seen - exempt - listed
+    assert (
+        "maskrg.evaluate" not in listed
+    )  # the COCO report: its edits must not rerun the benchmark
+    assert set(TRAIN_PUSHDQN_MODULES) < listed
