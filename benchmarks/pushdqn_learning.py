@@ -4,8 +4,9 @@ episodes' success rate, and the Fig. 3 failure-rate curve, from the run's logs.
     .venv/bin/python benchmarks/pushdqn_learning.py --run data/runs/train-pushdqn/<run>
         [--window 500] [--out benchmarks/results/pushdqn_learning_cpu.json]
 
-Writes learning.png (and refreshes failure_rate.png) beside the logs; prints the JSON. Works on a
-run still in progress. Nothing is asserted; the figures go into the README.
+Writes learning.png and failure_rate_lower.png (Fig. 3 at lower thresholds on M) and refreshes
+failure_rate.png beside the logs; prints the JSON. Works on a run still in progress. Nothing is
+asserted; the figures go into the README.
 """
 
 from __future__ import annotations
@@ -20,7 +21,11 @@ import json  # noqa: E402
 
 from maskrg.runlog import read_jsonl  # noqa: E402
 from pipelines.cache import write_json_atomic  # noqa: E402
-from pushdqn.learning import learning_summary, plot_learning  # noqa: E402
+from pushdqn.learning import (  # noqa: E402
+    learning_summary,
+    plot_learning,
+    plot_lower_threshold_failures,
+)
 from pushdqn.plots import plot_failure_rate  # noqa: E402
 from pushdqn.train import EPISODES_LOG, FAILURE_WINDOW, ITERATIONS_LOG  # noqa: E402
 
@@ -38,6 +43,9 @@ def main() -> None:
     summary = {"run": str(args.run), **learning_summary(iterations, episodes, args.window)}
     plot_learning(summary, args.run / "learning.png")
     plot_failure_rate(episodes, FAILURE_WINDOW, args.run / "failure_rate.png")
+    plot_lower_threshold_failures(
+        iterations, episodes, FAILURE_WINDOW, args.run / "failure_rate_lower.png"
+    )
     print(json.dumps(summary, indent=2))
     if args.out:
         write_json_atomic(args.out, summary)

@@ -6,6 +6,12 @@ anything pushes where objects are (a push that changes nothing costs -0.5) and r
 a random push on an occupied cell does. `learning_summary` cuts iterations.jsonl and
 episodes.jsonl into windows of iterations and compares the greedy pushes with the exploratory
 (random, on an occupied cell) ones of the same window.
+
+With a weak scorer no episode reaches the paper's threshold and Fig. 3 is flat at 1 whatever is
+learned. `lower_threshold_failures` therefore also gives the failure curve had training stopped
+an episode at a lower threshold on M: exact, as in the benchmark's sweep, because the loop never
+sees the threshold before an episode succeeds (an episode stopped by success has no pushes above
+its own threshold to count).
 """
 
 from __future__ import annotations
@@ -30,13 +36,47 @@ def _push_stats(rows: list[dict]) -> dict:
     }
 
 
+LOWER_THRESHOLDS = (0.3, 0.4, 0.5, 0.6)
+
+
+def episode_scores(iterations: list[dict]) -> dict[int, dict]:
+    """Per episode: M of the heap before its first push, after its last push, and the highest M
+    it reached (before or after any push)."""
+    out: dict[int, dict] = {}
+    for r in sorted(iterations, key=lambda r: r["iteration"]):
+        e = out.setdefault(
+            r["episode"],
+            {"initial_m": r["score_before"], "peak_m": r["score_before"], "final_m": None},
+        )
+        e["peak_m"] = max(e["peak_m"], r["score_after"])
+        e["final_m"] = r["score_after"]
+    return out
+
+
+def lower_threshold_failures(
+    iterations: list[dict], episodes: list[dict], thresholds: tuple[float, ...] = LOWER_THRESHOLDS
+) -> dict[float, list[float]]:
+    """Per threshold, per ended episode (in order): 1.0 if M never exceeded it, else 0.0."""
+    scores = episode_scores(iterations)
+    return {
+        t: [0.0 if scores[e["episode"]]["peak_m"] > t else 1.0 for e in episodes]
+        for t in thresholds
+    }
+
+
+def _mean(values: list[float]) -> float | None:
+    return float(np.mean(values)) if values else None
+
+
 def learning_summary(iterations: list[dict], episodes: list[dict], window: int = 500) -> dict:
     """Per window of `window` iterations: greedy and exploratory pushes (count, share that
     changed nothing, mean reward, mean change of M), mean loss, and the episodes that ended in
-    the window (count, success rate, mean pushes)."""
+    the window (count, success rate, mean pushes, mean M before the first push, after the last
+    and at its highest)."""
     if window < 1:
         raise ValueError(f"window must be >= 1, got {window}")
     last = max((r["iteration"] for r in iterations), default=0)
+    scores = episode_scores(iterations)
     windows = []
     for start in range(0, last, window):
         end = start + window
@@ -52,9 +92,19 @@ def learning_summary(iterations: list[dict], episodes: list[dict], window: int =
                 "episodes": len(ended),
                 "success_rate": float(np.mean([e["success"] for e in ended])) if ended else None,
                 "mean_pushes": float(np.mean([e["pushes"] for e in ended])) if ended else None,
+                "mean_initial_m": _mean([scores[e["episode"]]["initial_m"] for e in ended]),
+                "mean_final_m": _mean([scores[e["episode"]]["final_m"] for e in ended]),
+                "mean_peak_m": _mean([scores[e["episode"]]["peak_m"] for e in ended]),
             }
         )
-    return {"window": window, "iterations": last, "episodes": len(episodes), "windows": windows}
+    lower = lower_threshold_failures(iterations, episodes)
+    return {
+        "window": window,
+        "iterations": last,
+        "episodes": len(episodes),
+        "windows": windows,
+        "lower_threshold_failure_rate": {f"{t:g}": _mean(v) for t, v in lower.items()},
+    }
 
 
 def plot_learning(summary: dict, path: Path) -> None:
@@ -81,4 +131,26 @@ def plot_learning(summary: dict, path: Path) -> None:
         ax.grid(alpha=0.3)
         ax.legend()
     fig.suptitle(f"Push-DQN: greedy vs exploratory pushes, windows of {summary['window']}")
+    save_figure(fig, path)
+
+
+def plot_lower_threshold_failures(
+    iterations: list[dict], episodes: list[dict], window: int, path: Path
+) -> None:
+    """Fig. 3 at lower thresholds: the moving average (over `window` episodes) of the share of
+    episodes whose M never exceeded each threshold, against the iteration each ended at."""
+    from maskrg.plots import moving_average, plt, save_figure
+
+    fig, ax = plt.subplots(figsize=(7, 4))
+    its = [e["iteration"] for e in episodes]
+    for t, failed in lower_threshold_failures(iterations, episodes).items():
+        ax.plot(its, moving_average(np.array(failed), window), lw=2, label=f"M > {t:g}")
+    ax.set(
+        xlabel="training iteration",
+        ylabel=f"failure rate (moving average, {window} episodes)",
+        ylim=(0, 1.05),
+        title="Push-DQN training: failure rate had episodes stopped at a lower M",
+    )
+    ax.grid(alpha=0.3)
+    ax.legend(title="success when", fontsize=8)
     save_figure(fig, path)

@@ -7,9 +7,10 @@ import pytest
 from pushdqn.learning import learning_summary, plot_learning
 
 
-def _it(i: int, explored: bool, reward: float, before: float, after: float) -> dict:
+def _it(i: int, explored: bool, reward: float, before: float, after: float, ep: int = 0) -> dict:
     return {
         "iteration": i,
+        "episode": ep,
         "explored": explored,
         "reward": reward,
         "score_before": before,
@@ -24,12 +25,12 @@ def logs():
         _it(1, False, -0.5, 0.0, 0.0),  # greedy into empty space
         _it(2, True, 1.0, 0.0, 0.1),  # explored, M up 0.1
         _it(3, False, 0.25, 0.1, 0.15),  # greedy, M up 0.05
-        _it(4, False, -0.5, 0.15, 0.15),  # window 2: greedy into empty space
-        _it(5, True, -0.25, 0.15, 0.10),  # explored, M down 0.05
+        _it(4, False, -0.5, 0.15, 0.15, ep=1),  # window 2: greedy into empty space
+        _it(5, True, -0.25, 0.15, 0.10, ep=1),  # explored, M down 0.05
     ]
     episodes = [
-        {"iteration": 3, "pushes": 3, "success": True},
-        {"iteration": 5, "pushes": 2, "success": False},
+        {"iteration": 3, "episode": 0, "pushes": 3, "success": True},
+        {"iteration": 5, "episode": 1, "pushes": 2, "success": False},
     ]
     return iterations, episodes
 
@@ -51,6 +52,30 @@ def test_windows_split_greedy_and_explored_pushes():
     assert second["greedy"]["no_change_rate"] == 1.0
     assert second["explored"]["mean_delta_m"] == pytest.approx(-0.05)
     assert (second["episodes"], second["success_rate"]) == (1, 0.0)
+    # Episode 0: M 0.0 -> 0.1 -> 0.15; episode 1: 0.15 -> 0.15 -> 0.10.
+    assert (first["mean_initial_m"], first["mean_final_m"], first["mean_peak_m"]) == (
+        0.0,
+        0.15,
+        0.15,
+    )
+    assert (second["mean_initial_m"], second["mean_final_m"], second["mean_peak_m"]) == (
+        0.15,
+        0.10,
+        0.15,
+    )
+
+
+def test_lower_threshold_failures_count_episodes_whose_m_never_exceeded_it(tmp_path):
+    from pushdqn.learning import lower_threshold_failures, plot_lower_threshold_failures
+
+    iterations, episodes = logs()
+    # Peaks: 0.15 (episode 0) and 0.15 (episode 1, its heap before the first push).
+    failed = lower_threshold_failures(iterations, episodes, thresholds=(0.1, 0.15, 0.2))
+    assert failed == {0.1: [0.0, 0.0], 0.15: [1.0, 1.0], 0.2: [1.0, 1.0]}  # M must exceed it
+    s = learning_summary(iterations, episodes, window=3)
+    assert s["lower_threshold_failure_rate"]["0.3"] == 1.0
+    plot_lower_threshold_failures(iterations, episodes, 40, tmp_path / "lower.png")
+    assert (tmp_path / "lower.png").stat().st_size > 1000
 
 
 def test_an_empty_kind_has_no_rates_and_the_plot_still_draws(tmp_path):
