@@ -8,10 +8,10 @@ episodes.jsonl into windows of iterations and compares the greedy pushes with th
 (random, on an occupied cell) ones of the same window.
 
 With a weak scorer no episode reaches the paper's threshold and Fig. 3 is flat at 1 whatever is
-learned. `lower_threshold_failures` therefore also gives the failure curve had training stopped
-an episode at a lower threshold on M: exact, as in the benchmark's sweep, because the loop never
-sees the threshold before an episode succeeds (an episode stopped by success has no pushes above
-its own threshold to count).
+learned. `lower_threshold_failures` therefore also gives, per lower threshold t, which of this
+run's episodes pushed M above t. It is not the curve a run at threshold t would draw: stopping
+episodes earlier would change the replay and every later episode. Episodes whose heap started
+above t are left out, as such a run would have skipped them.
 """
 
 from __future__ import annotations
@@ -41,12 +41,12 @@ LOWER_THRESHOLDS = (0.3, 0.4, 0.5, 0.6)
 
 def episode_scores(iterations: list[dict]) -> dict[int, dict]:
     """Per episode: M of the heap before its first push, after its last push, and the highest M
-    it reached (before or after any push)."""
+    after any of its pushes."""
     out: dict[int, dict] = {}
     for r in sorted(iterations, key=lambda r: r["iteration"]):
         e = out.setdefault(
             r["episode"],
-            {"initial_m": r["score_before"], "peak_m": r["score_before"], "final_m": None},
+            {"initial_m": r["score_before"], "peak_m": r["score_after"], "final_m": None},
         )
         e["peak_m"] = max(e["peak_m"], r["score_after"])
         e["final_m"] = r["score_after"]
@@ -55,11 +55,16 @@ def episode_scores(iterations: list[dict]) -> dict[int, dict]:
 
 def lower_threshold_failures(
     iterations: list[dict], episodes: list[dict], thresholds: tuple[float, ...] = LOWER_THRESHOLDS
-) -> dict[float, list[float]]:
-    """Per threshold, per ended episode (in order): 1.0 if M never exceeded it, else 0.0."""
+) -> dict[float, list[tuple[int, float]]]:
+    """Per threshold t, per ended episode (in order) whose heap started at M <= t: the iteration
+    it ended at and 1.0 if no push lifted M above t, else 0.0."""
     scores = episode_scores(iterations)
     return {
-        t: [0.0 if scores[e["episode"]]["peak_m"] > t else 1.0 for e in episodes]
+        t: [
+            (e["iteration"], 0.0 if scores[e["episode"]]["peak_m"] > t else 1.0)
+            for e in episodes
+            if scores[e["episode"]]["initial_m"] <= t
+        ]
         for t in thresholds
     }
 
@@ -103,7 +108,10 @@ def learning_summary(iterations: list[dict], episodes: list[dict], window: int =
         "iterations": last,
         "episodes": len(episodes),
         "windows": windows,
-        "lower_threshold_failure_rate": {f"{t:g}": _mean(v) for t, v in lower.items()},
+        "lower_threshold_failure_rate": {
+            f"{t:g}": {"episodes": len(v), "rate": _mean([f for _, f in v])}
+            for t, v in lower.items()
+        },
     }
 
 
@@ -138,18 +146,19 @@ def plot_lower_threshold_failures(
     iterations: list[dict], episodes: list[dict], window: int, path: Path
 ) -> None:
     """Fig. 3 at lower thresholds: the moving average (over `window` episodes) of the share of
-    episodes whose M never exceeded each threshold, against the iteration each ended at."""
+    episodes that never pushed M above each threshold, against the iteration each ended at."""
     from maskrg.plots import moving_average, plt, save_figure
 
     fig, ax = plt.subplots(figsize=(7, 4))
-    its = [e["iteration"] for e in episodes]
-    for t, failed in lower_threshold_failures(iterations, episodes).items():
-        ax.plot(its, moving_average(np.array(failed), window), lw=2, label=f"M > {t:g}")
+    for t, rows in lower_threshold_failures(iterations, episodes).items():
+        its = [i for i, _ in rows]
+        failed = np.array([f for _, f in rows])
+        ax.plot(its, moving_average(failed, window), lw=2, label=f"M > {t:g}")
     ax.set(
         xlabel="training iteration",
         ylabel=f"failure rate (moving average, {window} episodes)",
         ylim=(0, 1.05),
-        title="Push-DQN training: failure rate had episodes stopped at a lower M",
+        title="Push-DQN training: episodes that never pushed M above a lower threshold",
     )
     ax.grid(alpha=0.3)
     ax.legend(title="success when", fontsize=8)

@@ -69,11 +69,15 @@ def test_lower_threshold_failures_count_episodes_whose_m_never_exceeded_it(tmp_p
     from pushdqn.learning import lower_threshold_failures, plot_lower_threshold_failures
 
     iterations, episodes = logs()
-    # Peaks: 0.15 (episode 0) and 0.15 (episode 1, its heap before the first push).
+    # Episode 0: M 0.0 -> 0.1 -> 0.15 (ends at iteration 3); episode 1: 0.15 -> 0.15 -> 0.10.
     failed = lower_threshold_failures(iterations, episodes, thresholds=(0.1, 0.15, 0.2))
-    assert failed == {0.1: [0.0, 0.0], 0.15: [1.0, 1.0], 0.2: [1.0, 1.0]}  # M must exceed it
+    assert failed == {
+        0.1: [(3, 0.0)],  # episode 1 started above 0.1: a run at 0.1 would have skipped it
+        0.15: [(3, 1.0), (5, 1.0)],  # M must exceed the threshold
+        0.2: [(3, 1.0), (5, 1.0)],
+    }
     s = learning_summary(iterations, episodes, window=3)
-    assert s["lower_threshold_failure_rate"]["0.3"] == 1.0
+    assert s["lower_threshold_failure_rate"]["0.3"] == {"episodes": 2, "rate": 1.0}
     plot_lower_threshold_failures(iterations, episodes, 40, tmp_path / "lower.png")
     assert (tmp_path / "lower.png").stat().st_size > 1000
 

@@ -601,7 +601,7 @@ def test_eval_pushdqn_fingerprints_every_module_the_benchmark_imports():
     # The benchmark imports lazily (inside functions), so the imports are read from the source,
     # following them from module to module. Exempt: packages' __init__, the stage framework and
     # the plot style, which cannot change what an episode computes.
-    exempt = {"maskrg", "maskrg.errors", "pushdqn", "pushdqn.plots", "pipelines"}
+    exempt = {"maskrg", "maskrg.errors", "maskrg.plots", "pushdqn", "pushdqn.plots", "pipelines"}
     exempt |= {f"pipelines.{m}" for m in ("cache", "config", "errors", "runner", "stages")}
     listed = set(EVAL_PUSHDQN_MODULES)
     todo = [m for m in EVAL_PUSHDQN_MODULES if m != "datagen"]
