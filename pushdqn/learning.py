@@ -147,19 +147,11 @@ def plot_lower_threshold_failures(
 ) -> None:
     """Fig. 3 at lower thresholds: the moving average (over `window` episodes) of the share of
     episodes that never pushed M above each threshold, against the iteration each ended at."""
-    from maskrg.plots import moving_average, plt, save_figure
+    from pushdqn.plots import plot_failure_curves
 
-    fig, ax = plt.subplots(figsize=(7, 4))
-    for t, rows in lower_threshold_failures(iterations, episodes).items():
-        its = [i for i, _ in rows]
-        failed = np.array([f for _, f in rows])
-        ax.plot(its, moving_average(failed, window), lw=2, label=f"M > {t:g}")
-    ax.set(
-        xlabel="training iteration",
-        ylabel=f"failure rate (moving average, {window} episodes)",
-        ylim=(0, 1.05),
-        title="Push-DQN training: episodes that never pushed M above a lower threshold",
-    )
-    ax.grid(alpha=0.3)
-    ax.legend(title="success when", fontsize=8)
-    save_figure(fig, path)
+    curves = {
+        f"M > {t:g}": ([i for i, _ in rows], [f for _, f in rows])
+        for t, rows in lower_threshold_failures(iterations, episodes).items()
+    }
+    title = "Push-DQN training: episodes that never pushed M above a lower threshold"
+    plot_failure_curves(curves, window, title, path, legend_title="success when")
