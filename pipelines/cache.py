@@ -1,8 +1,9 @@
 """Fingerprints, code versions, atomic files and run locks.
 
 A stage's fingerprint is the sha256 of canonical JSON over its name, its resolved config keys,
-its upstream fingerprints, extra input hashes and the code version of the packages it runs, so a
-completed run can be found again and reused exactly when nothing it depends on changed.
+its upstream fingerprints, extra input hashes, the code version of the packages it runs and the
+installed versions of the third-party packages that shape its outputs, so a completed run can be
+found again and reused exactly when nothing it depends on changed.
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ import importlib.util
 import json
 import os
 import tempfile
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterable, Iterator, Mapping
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
@@ -42,6 +43,7 @@ def fingerprint(
     upstream: Mapping[str, str],
     code: Mapping[str, Any],
     inputs: Mapping[str, Any] | None = None,
+    packages: Mapping[str, str] | None = None,
 ) -> str:
     """sha256 hex digest identifying one stage run (see module docstring)."""
     payload = {
@@ -50,8 +52,21 @@ def fingerprint(
         "upstream": dict(upstream),
         "code": dict(code),
         "inputs": dict(inputs or {}),
+        "packages": dict(packages or {}),
     }
     return sha256_text(canonical_json(payload))
+
+
+def package_versions(distributions: Iterable[str]) -> dict[str, str]:
+    """The installed version of each distribution (e.g. {"mujoco": "4.1.0"}); "not installed"
+    for one that is missing, so a stage that never imports it still plans."""
+    versions = {}
+    for name in distributions:
+        try:
+            versions[name] = importlib.metadata.version(name)
+        except importlib.metadata.PackageNotFoundError:
+            versions[name] = "not installed"
+    return versions
 
 
 def source_hash(package_dir: Path) -> str:

@@ -66,6 +66,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 def _cmd_status(args: argparse.Namespace) -> int:
     rows = runner.status(STAGES, _load(args))
+    stale = {r.name: runner.stale_reasons(r) for r in rows}
     if args.json:
         out = [
             {
@@ -74,6 +75,12 @@ def _cmd_status(args: argparse.Namespace) -> int:
                 "fingerprint": r.fingerprint,
                 "run_dir": str(r.run_dir),
                 "progress": r.progress,
+                "packages": r.packages,
+                "stale": (
+                    {"latest_run": str(stale[r.name][0]), "differs_in": stale[r.name][1]}
+                    if stale[r.name]
+                    else None
+                ),
             }
             for r in rows
         ]
@@ -81,6 +88,10 @@ def _cmd_status(args: argparse.Namespace) -> int:
         return 0
     for r in rows:
         print(runner.describe(r) if r.stage.built else f"{r.name:<14} {'not built':<11} (planned)")
+        if stale[r.name]:
+            latest, reasons = stale[r.name]
+            differs = "; ".join(reasons) if reasons else "nothing recorded (same inputs?)"
+            print(f"{'':<14} stale: the latest complete run {latest} differs in: {differs}")
     return 0
 
 
@@ -190,43 +201,48 @@ def _cmd_eval_maskrg(args: argparse.Namespace) -> int:
 
 
 def _cmd_play(args: argparse.Namespace) -> int:
-    import dataclasses
-
     from datagen.objects import load_assets
-    from maskrg.scorer import Scorer
+    from pipelines.evaluation import heap_objects_config
     from pushdqn.benchmark import make_policy, policy_spec
-    from pushdqn.env import EnvConfig, PushEnv
     from pushdqn.heaps import HeapError
     from pushdqn.play import play
+    from pushdqn.scoring import ScoredEnvSpec, make_scored_env
 
     spec = policy_spec(args.policy)  # a bad policy fails before anything is built
     heap = Path(args.heap) if args.heap else None
     if heap is not None and not heap.is_file():
         raise HeapError(f"no heap file {heap}: see data/benchmark/task1/ for the benchmark heaps")
-    set_name = args.objects
-    if heap is not None:
-        set_name = json.loads(heap.read_text("utf-8")).get("object_set", set_name)
-    full = runner.replace_section(_load(args), "objects", set=set_name)
+    config = _load(args)
+    if heap is not None:  # a benchmark heap loads with the frozen meshes it was made with
+        set_name = json.loads(heap.read_text("utf-8")).get("object_set", args.objects)
+        full = heap_objects_config(config, set_name)
+    else:
+        full = runner.replace_section(config, "objects", set=args.objects)
     objects_dir = runner.run_stage(STAGES, full, "objects")[-1].run_dir
-    scorer = Scorer(Path(args.checkpoint), args.confidence, args.iou)
-    # The camera renders at the size the scorer was trained on.
-    datagen_cfg = dataclasses.replace(full.datagen, image_size=int(scorer.meta["native_size"]))
-    env = PushEnv(
-        load_assets(objects_dir),
-        datagen_cfg,
-        scorer,
-        EnvConfig(max_pushes=args.pushes, success_threshold=args.success),
+    # Scored as the benchmark scores (its proposals and device), at the thresholds asked for.
+    env_spec = ScoredEnvSpec(
+        scorer_checkpoint=Path(args.checkpoint),
+        confidence=args.confidence,
+        iou=args.iou,
+        success_threshold=args.success,
+        max_pushes=args.pushes,
+        scorer_proposals=config.pushdqn_eval.scorer_proposals,
+        camera_px=config.pushdqn.camera_px,
+        device=config.pushdqn_eval.device,
+        min_objects=config.pushdqn.min_objects,
+        max_objects=config.pushdqn.max_objects,
     )
+    env = make_scored_env(load_assets(objects_dir), config.datagen, env_spec)
     try:
         out = Path(args.out or f"data/play/{spec.slug}_{heap.stem if heap else args.seed}")
         records = play(
             env,
-            make_policy(spec),
+            make_policy(spec, config.pushdqn_eval.device),
             out,
             heap,
             args.seed,
             args.pushes,
-            last_prediction=lambda: scorer.last_prediction,
+            last_prediction=lambda: env.score_fn.last_prediction,
         )
     finally:
         env.close()

@@ -69,6 +69,10 @@ class Stage:
     unfingerprinted: tuple[str, ...] = ()
     # Packages (every source file) or dotted modules (one file) whose source is fingerprinted.
     code_packages: tuple[str, ...] = ()
+    # Third-party distributions whose installed version can change what the stage writes
+    # (geometry, physics, rendering, training numerics): fingerprinted and recorded in the lock,
+    # so an upgrade that changes outputs never reuses a run made before it.
+    packages: tuple[str, ...] = ()
     # "module:function" (imported only when the stage runs) or a callable; None: not built yet.
     entry: str | Callable[[StageContext], None] | None = None
     # The config the upstream stages are resolved with (e.g. datagen names its object set).
@@ -128,6 +132,9 @@ class PlannedStage:
     state: str  # missing / partial / failed / interrupted / complete
     progress: dict | None = None
     lock: dict | None = None
+    code: dict[str, Any] = dataclasses.field(default_factory=dict)  # code_version per package
+    inputs: dict[str, Any] = dataclasses.field(default_factory=dict)
+    packages: dict[str, str] = dataclasses.field(default_factory=dict)  # distribution -> version
 
     @property
     def name(self) -> str:
@@ -183,14 +190,17 @@ def plan_stage(registry: StageRegistry, config: Any, name: str) -> list[PlannedS
         upstream = {up: visit(up, up_cfg).fingerprint for up in stage.upstream}
         code = {pkg: cache.code_version(pkg) for pkg in stage.code_packages}
         inputs = dict(stage.inputs(cfg)) if stage.inputs else {}
+        packages = cache.package_versions(stage.packages)
         section = _config_section(cfg, stage.config_keys, stage.unfingerprinted)
-        fp = cache.fingerprint(stage.name, section, upstream, code, inputs)
+        fp = cache.fingerprint(stage.name, section, upstream, code, inputs, packages)
         key = (stage.name, fp)
         if key in seen:
             return seen[key]
         run_dir = Path(cfg.run_root) / stage.name / fp[:FINGERPRINT_DIR_CHARS]
         state, lock, progress = _state_of(run_dir, fp)
-        planned = PlannedStage(stage, fp, run_dir, cfg, upstream, state, progress, lock)
+        planned = PlannedStage(
+            stage, fp, run_dir, cfg, upstream, state, progress, lock, code, inputs, packages
+        )
         seen[key] = planned
         order.append(planned)
         return planned
@@ -208,6 +218,70 @@ def describe(planned: PlannedStage) -> str:
     return text
 
 
+def _flatten(tree: Any, prefix: str = "") -> dict[str, Any]:
+    if not isinstance(tree, dict):
+        return {prefix: tree}
+    flat: dict[str, Any] = {}
+    for key, value in tree.items():
+        flat.update(_flatten(value, f"{prefix}{key}." if isinstance(value, dict) else prefix + key))
+    return flat
+
+
+def _latest_complete_lock(planned: PlannedStage) -> tuple[Path, dict] | None:
+    """The most recently finished complete run of the same stage in another folder."""
+    found = []
+    for lock_path in planned.run_dir.parent.glob("*/lock.json"):
+        if lock_path.parent == planned.run_dir:
+            continue
+        lock = cache.read_json(lock_path)
+        if lock and lock.get("status") == "complete" and lock.get("stage") == planned.name:
+            found.append((str(lock.get("ended_at", "")), lock_path.parent, lock))
+    if not found:
+        return None
+    _, run_dir, lock = max(found, key=lambda item: item[0])
+    return run_dir, lock
+
+
+def stale_reasons(planned: PlannedStage) -> tuple[Path, list[str]] | None:
+    """Why a stage that is not complete cannot reuse its latest complete run: that run's folder
+    and what differs between it and the plan (package versions, config keys, upstream runs, code,
+    inputs). None when the stage is complete or has no complete run to compare with."""
+    if planned.state == "complete":
+        return None
+    previous = _latest_complete_lock(planned)
+    if previous is None:
+        return None
+    run_dir, lock = previous
+    reasons = []
+    old_packages = lock.get("packages")
+    if old_packages is None:
+        if planned.packages:
+            reasons.append("package versions not recorded (made by an older toolkit)")
+    else:
+        for name in sorted(set(old_packages) | set(planned.packages)):
+            old, new = old_packages.get(name, "-"), planned.packages.get(name, "-")
+            if old != new:
+                reasons.append(f"{name} {old} -> {new}")
+    skip = set(planned.stage.unfingerprinted)
+    old_config = _flatten(lock.get("config", {}))
+    new_config = _flatten(_config_section(planned.config, planned.stage.config_keys))
+    for key in sorted(set(old_config) | set(new_config)):
+        if key not in skip and old_config.get(key) != new_config.get(key):
+            reasons.append(f"{key} {old_config.get(key)!r} -> {new_config.get(key)!r}")
+    for up, fp in planned.upstream.items():
+        if lock.get("upstream", {}).get(up) != fp:
+            reasons.append(f"upstream {up} is another run")
+    for pkg, version in planned.code.items():
+        if lock.get("code_version", {}).get(pkg) != version:
+            reasons.append(f"code of {pkg} changed")
+    old_inputs = lock.get("inputs")
+    if old_inputs is not None:
+        for key in sorted(set(old_inputs) | set(planned.inputs)):
+            if old_inputs.get(key) != planned.inputs.get(key):
+                reasons.append(f"input {key} changed")
+    return run_dir, reasons
+
+
 def _now() -> str:
     return datetime.now(UTC).isoformat(timespec="seconds")
 
@@ -218,7 +292,9 @@ def _write_lock(planned: PlannedStage, **fields: Any) -> dict:
         "fingerprint": planned.fingerprint,
         "config": _config_section(planned.config, planned.stage.config_keys),
         "upstream": planned.upstream,
-        "code_version": {pkg: cache.code_version(pkg) for pkg in planned.stage.code_packages},
+        "code_version": planned.code,
+        "packages": planned.packages,
+        "inputs": planned.inputs,
         **fields,
     }
     cache.write_json_atomic(planned.run_dir / "lock.json", lock)
@@ -315,25 +391,27 @@ def run_stage(
         if not registry[stage_name].built:
             registry[stage_name].resolve_entry()  # raises: say so before anything runs
     plan = plan_stage(registry, config, name)
-    done_dirs: dict[str, Path] = {}
+    # Keyed by (stage, fingerprint): one plan can hold two runs of a stage (e.g. two object
+    # sets), and each stage must get the upstream run its own fingerprint was made from.
+    done_dirs: dict[tuple[str, str], Path] = {}
     for planned in plan:
         is_target = planned.name == name
         rerun = is_target and force
         if planned.state == "complete" and not rerun:
             echo(f"skip {planned.name}: complete with the same fingerprint ({planned.run_dir})")
-            done_dirs[planned.name] = planned.run_dir
+            done_dirs[planned.name, planned.fingerprint] = planned.run_dir
             continue
         verb = {"missing": "run", "complete": "rerun (--force)"}.get(planned.state, "resume")
         if rerun and planned.state != "complete":
             verb = "rerun (--force)"
         if dry_run:
             echo(f"would {verb} {planned.name} -> {planned.run_dir}")
-            done_dirs[planned.name] = planned.run_dir
+            done_dirs[planned.name, planned.fingerprint] = planned.run_dir
             continue
         echo(f"{verb} {planned.name} -> {planned.run_dir}")
-        upstream_dirs = {up: done_dirs[up] for up in planned.stage.upstream}
+        upstream_dirs = {up: done_dirs[up, fp] for up, fp in planned.upstream.items()}
         _execute(planned, upstream_dirs, force=rerun)
-        done_dirs[planned.name] = planned.run_dir
+        done_dirs[planned.name, planned.fingerprint] = planned.run_dir
     return plan
 
 
@@ -363,5 +441,6 @@ __all__ = [
     "plan_stage",
     "replace_section",
     "run_stage",
+    "stale_reasons",
     "status",
 ]

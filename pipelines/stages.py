@@ -48,6 +48,7 @@ TRAIN_PUSHDQN_MODULES = (
             "policy",
             "replay",
             "reward",
+            "scoring",
             "stage",
             "train",
         )
@@ -71,6 +72,18 @@ EVAL_PUSHDQN_MODULES = TRAIN_PUSHDQN_MODULES + (
 )
 
 
+# Third-party packages whose version can change what a stage writes, fingerprinted with it (an
+# upgrade of one makes a new run; `pipelines status` says which changed). Figure and recording
+# libraries (matplotlib, rerun-sdk) are left out: they change how results look, not the results.
+# A stage lists what it computes with itself; what its upstream runs used is in their
+# fingerprints already.
+GEOMETRY_PACKAGES = ("numpy", "scipy", "trimesh", "manifold3d", "networkx", "coacd")
+SIMULATION_PACKAGES = ("numpy", "mujoco", "opencv-python-headless", "pycocotools")
+LEARNING_PACKAGES = ("numpy", "torch", "torchvision", "opencv-python-headless", "pycocotools")
+EVALUATION_PACKAGES = (*LEARNING_PACKAGES, "faster-coco-eval")
+PUSHING_PACKAGES = (*LEARNING_PACKAGES, "mujoco", "gymnasium")
+
+
 def _heap_inputs(config: Any) -> dict[str, Any]:
     from pipelines.evaluation import heap_input_hashes
 
@@ -85,6 +98,7 @@ STAGES = StageRegistry(
             config_keys=("objects",),
             unfingerprinted=("objects.workers",),
             code_packages=("datagen",),
+            packages=GEOMETRY_PACKAGES,
             entry="datagen.stage:run_objects",
             inputs=_objects_inputs,
         ),
@@ -95,6 +109,7 @@ STAGES = StageRegistry(
             config_keys=("seed", "datagen"),
             unfingerprinted=("datagen.workers",),
             code_packages=("datagen",),
+            packages=SIMULATION_PACKAGES,
             entry="datagen.stage:run_datagen",
             upstream_config=_objects_of_datagen,
         ),
@@ -113,6 +128,8 @@ STAGES = StageRegistry(
             # The modules training runs: adding to maskrg (the report, the scorer) or editing the
             # evaluation does not invalidate a trained model.
             code_packages=TRAIN_MASKRG_MODULES,
+            # faster-coco-eval scores validation, which picks best.pt.
+            packages=EVALUATION_PACKAGES,
             entry="maskrg.stage:run_train",
         ),
         Stage(
@@ -122,6 +139,7 @@ STAGES = StageRegistry(
             config_keys=("maskrg_eval",),
             unfingerprinted=("maskrg_eval.threads",),
             code_packages=("maskrg",),
+            packages=EVALUATION_PACKAGES,
             entry="maskrg.stage:run_eval",
         ),
         Stage(
@@ -136,6 +154,7 @@ STAGES = StageRegistry(
                 "datagen.workers",
             ),
             code_packages=TRAIN_PUSHDQN_MODULES,
+            packages=PUSHING_PACKAGES,
             entry="pushdqn.stage:run_train",
             upstream_config=_objects_of_pushdqn,
         ),
@@ -150,6 +169,7 @@ STAGES = StageRegistry(
                 "datagen.workers",
             ),
             code_packages=EVAL_PUSHDQN_MODULES,
+            packages=PUSHING_PACKAGES,
             entry="pipelines.evaluation:run_eval_pushdqn",
             inputs=_heap_inputs,
         ),

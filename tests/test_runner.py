@@ -119,6 +119,79 @@ def test_code_version_change_changes_fingerprint(tmp_path, monkeypatch):
     assert changed["datagen"] != base["datagen"]
 
 
+def with_versions(monkeypatch, **versions: str) -> None:
+    """Pretend other versions of some distributions are installed (names with '_' for '-')."""
+    import importlib.metadata
+
+    real = importlib.metadata.version
+    fake = {name.replace("_", "-"): v for name, v in versions.items()}
+    monkeypatch.setattr(importlib.metadata, "version", lambda name: fake.get(name) or real(name))
+
+
+def test_package_upgrades_change_the_fingerprints_of_the_stages_they_shape(tmp_path, monkeypatch):
+    base = fingerprints(smoke(tmp_path), "train-maskrg")
+    with_versions(monkeypatch, manifold3d="99.0.0")
+    geometry = fingerprints(smoke(tmp_path), "train-maskrg")
+    # The decomposition changes, and with it everything downstream.
+    assert all(geometry[name] != base[name] for name in base)
+    monkeypatch.undo()
+    with_versions(monkeypatch, torch="99.0.0")
+    learning = fingerprints(smoke(tmp_path), "train-maskrg")
+    assert learning["objects"] == base["objects"] and learning["datagen"] == base["datagen"]
+    assert learning["train-maskrg"] != base["train-maskrg"]
+
+
+def test_the_lock_records_package_versions_and_status_says_why_a_run_is_stale(
+    tmp_path, monkeypatch
+):
+    import importlib.metadata
+
+    registry = StageRegistry(
+        [
+            Stage(
+                "count",
+                "test",
+                entry=Counter(),
+                config_keys=("seed",),
+                packages=("numpy", "no-such-dist"),
+            )
+        ]
+    )
+    cfg = counting_stage.config_for(tmp_path / "runs")
+    first = run_stage(registry, cfg, "count", echo=lambda line: None)[0]
+    lock = read_lock(first.run_dir)
+    numpy_version = importlib.metadata.version("numpy")
+    assert lock["packages"] == {"numpy": numpy_version, "no-such-dist": "not installed"}
+    assert runner.stale_reasons(plan_stage(registry, cfg, "count")[0]) is None
+
+    with_versions(monkeypatch, numpy="99.0.0")
+    planned = plan_stage(registry, cfg, "count")[0]
+    assert planned.state == "missing" and planned.run_dir != first.run_dir
+    latest, reasons = runner.stale_reasons(planned)
+    assert latest == first.run_dir
+    assert reasons == [f"numpy {numpy_version} -> 99.0.0"]
+    # A config change is named the same way, with the key.
+    other = plan_stage(registry, dataclasses.replace(cfg, seed=5), "count")[0]
+    assert runner.stale_reasons(other)[1] == [f"numpy {numpy_version} -> 99.0.0", "seed 0 -> 5"]
+
+
+def test_status_names_the_upgrade_that_made_a_run_stale(tmp_path, monkeypatch, capsys):
+    from pipelines import cli
+
+    args = ["--preset", "smoke", "--set", f"run_root={tmp_path / 'runs'}"]
+    objects = plan_stage(STAGES, smoke(tmp_path), "objects")[0]
+    objects.run_dir.mkdir(parents=True)
+    runner._write_lock(objects, status="complete", ended_at="2026-01-01T00:00:00+00:00")
+    with_versions(monkeypatch, manifold3d="99.0.0")
+    assert cli.main(["status", *args]) == 0
+    out = capsys.readouterr().out
+    version = objects.packages["manifold3d"]
+    assert (
+        f"stale: the latest complete run {objects.run_dir} differs in: manifold3d {version} -> 99.0.0"
+        in out
+    )
+
+
 def test_fingerprint_covers_each_part():
     args = dict(stage="s", config={"a": 1}, upstream={"u": "f"}, code={"p": {"v": "1"}})
     base = cache.fingerprint(**args)
@@ -129,6 +202,8 @@ def test_fingerprint_covers_each_part():
     assert cache.fingerprint(**{**args, "code": {}}) != base
     assert cache.fingerprint(**args, inputs={"mesh.obj": "abc"}) != base
     assert cache.fingerprint(**args, inputs={}) == base
+    assert cache.fingerprint(**args, packages={"mujoco": "4.1.0"}) != base
+    assert cache.fingerprint(**args, packages={}) == base
 
 
 def test_fingerprint_ignores_key_order():
@@ -349,6 +424,50 @@ def test_upstream_folder_is_passed_to_downstream(tmp_path):
     assert lines[0].startswith("skip up: complete")
     assert lines[1].startswith("rerun (--force) down")
     assert seen["upstream"] == {"up": plan[0].run_dir}
+
+
+def test_each_stage_gets_the_upstream_run_of_its_own_fingerprint(tmp_path):
+    # "up" is planned twice: once for "mid" (seed + 100) and once for "down" itself. Visiting
+    # down's upstream in order (up, mid) plans up(seed) first and up(seed + 100) last, so a
+    # runner that kept one folder per stage name would hand down the wrong run.
+    seen: dict[str, str] = {}
+
+    def up(ctx):
+        (ctx.run_dir / "seed.txt").write_text(str(ctx.config.seed))
+
+    def record(name):
+        def entry(ctx):
+            seen[name] = (ctx.upstream["up"] / "seed.txt").read_text()
+
+        return entry
+
+    registry = StageRegistry(
+        [
+            Stage("up", "first", entry=up, config_keys=("seed",)),
+            Stage(
+                "mid",
+                "reads up at another seed",
+                upstream=("up",),
+                entry=record("mid"),
+                upstream_config=lambda cfg: dataclasses.replace(cfg, seed=cfg.seed + 100),
+            ),
+            Stage("down", "reads up and mid", upstream=("up", "mid"), entry=record("down")),
+        ]
+    )
+    plan = run_stage(registry, counting_stage.config_for(tmp_path / "runs"), "down", echo=print)
+    assert [p.name for p in plan] == ["up", "up", "mid", "down"]
+    assert seen == {"mid": "100", "down": "0"}
+
+
+def test_a_plan_with_two_object_sets_keeps_both(tmp_path):
+    cfg = smoke(tmp_path, "datagen.objects=blocks", "pushdqn.objects=parts")
+    plan = plan_stage(STAGES, cfg, "train-pushdqn")
+    objects = {p.config.objects.set: p.fingerprint for p in plan if p.name == "objects"}
+    assert set(objects) == {"blocks", "parts"}
+    by_name = {p.name: p for p in plan}
+    assert by_name["train-pushdqn"].upstream["objects"] == objects["parts"]
+    datagen = next(p for p in plan if p.name == "datagen")
+    assert datagen.upstream["objects"] == objects["blocks"]
 
 
 def test_upstream_change_reruns_downstream(tmp_path):
