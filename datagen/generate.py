@@ -102,7 +102,6 @@ class HeapWorker:
         assets: list[ObjectAsset],
         cfg: DatagenConfig,
         seed: int,
-        max_hull_vertices: int = 32,
         pusher: bool = False,
     ):
         self.cfg = cfg
@@ -112,7 +111,6 @@ class HeapWorker:
             camera_of(cfg),
             cfg.workspace_size_m,
             cfg.timestep_s,
-            max_hull_vertices,
             pusher=pusher,
         )
         self.data = mujoco.MjData(self.scene.model)

@@ -121,7 +121,6 @@ def build_spec(
     camera: CameraSpec,
     workspace_size_m: float,
     timestep_s: float,
-    max_hull_vertices: int = 32,
     copies: Sequence[int] | None = None,
     pusher: bool = False,
 ) -> mujoco.MjSpec:
@@ -161,13 +160,13 @@ def build_spec(
         hull_names = []
         for h, (v, f) in enumerate(asset.hulls):
             hull_names.append(f"{asset.name}_hull{h}")
-            _add_mesh(spec, hull_names[-1], v, f, max_hull_vertices)
+            _add_mesh(spec, hull_names[-1], v, f, asset.max_hull_vertices)
         _add_mesh(
             spec,
             f"{asset.name}_visual",
             asset.visual_vertices,
             asset.visual_faces,
-            max_hull_vertices,
+            asset.max_hull_vertices,
         )
         for c in range(copies[k]):
             body = world.add_body()
@@ -221,14 +220,11 @@ def compile_scene(
     camera: CameraSpec,
     workspace_size_m: float,
     timestep_s: float,
-    max_hull_vertices: int = 32,
     copies: Sequence[int] | None = None,
     pusher: bool = False,
 ) -> CompiledScene:
     """Compile the scene once; the returned instances start parked (see `park_all`)."""
-    spec = build_spec(
-        assets, camera, workspace_size_m, timestep_s, max_hull_vertices, copies, pusher
-    )
+    spec = build_spec(assets, camera, workspace_size_m, timestep_s, copies, pusher)
     model = spec.compile()
     instances = []
     geom_to_instance = np.zeros(model.ngeom, np.int32)

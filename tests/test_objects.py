@@ -243,6 +243,43 @@ def test_max_hull_vertices_is_respected(tmp_path) -> None:
     _check_hulls(hulls, 12, "cylinder_short @ 12 vertices")
 
 
+def _hull_vertex_counts(model) -> list[int]:
+    """Vertices of the convex hull MuJoCo built for every collision mesh (mesh_graph holds
+    numvert first at each mesh's graph address)."""
+    import mujoco
+
+    counts = []
+    for m in range(model.nmesh):
+        name = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_MESH, m)
+        if "_hull" in name and model.mesh_graphadr[m] >= 0:
+            counts.append(int(model.mesh_graph[model.mesh_graphadr[m]]))
+    return counts
+
+
+def test_max_hull_vertices_reaches_mujoco(tmp_path) -> None:
+    # objects.max_hull_vertices is MuJoCo's maxhullvert as well as coacd's limit: a cylinder
+    # decomposed with 48 vertices per hull must keep them in the compiled scene, not be cut
+    # down to MuJoCo's default of 32 by whoever compiles the scene.
+    from datagen.config import DatagenConfig
+    from datagen.generate import HeapWorker
+
+    full = objects.load_set("blocks", tmp_path)
+    one = objects.ObjectSet(
+        "one", tuple(s for s in full.objects if s.name == "cylinder_tall"), None
+    )
+    params = replace(BLOCK_PARAMS, max_hull_vertices=48)
+    objects.decompose_set(one, params, tmp_path / "cache", tmp_path / "run", workers=1)
+    assets = objects.load_assets(tmp_path / "run")
+    assert assets[0].max_hull_vertices == 48
+    assert max(len(v) for v, _ in assets[0].hulls) > 32  # coacd kept more than MuJoCo's default
+    worker = HeapWorker(assets, DatagenConfig(image_size=64), seed=0)
+    try:
+        counts = _hull_vertex_counts(worker.scene.model)
+    finally:
+        worker.close()
+    assert counts and max(counts) == max(len(v) for v, _ in assets[0].hulls)
+
+
 def test_union_volume_counts_overlaps_once() -> None:
     a = _box_mm(2.0)
     b = _box_mm(2.0, offset_mm=(1.0, 0.0, 0.0))  # overlaps a in half its volume

@@ -57,6 +57,7 @@ def _box_asset(name: str) -> ObjectAsset:
         max_instances=4,
         bounding_radius_m=0.0346,
         asset_hash=f"hash-{name}",
+        max_hull_vertices=32,
     )
 
 
@@ -77,7 +78,8 @@ def _write_objects_run(run_dir: Path, assets: list[ObjectAsset], set_name: str =
                 "bounding_radius_m": asset.bounding_radius_m,
             }
         )
-    coco.write_json_atomic(run_dir / "objects.json", {"set": set_name, "objects": entries})
+    index = {"set": set_name, "params": {"max_hull_vertices": 32}, "objects": entries}
+    coco.write_json_atomic(run_dir / "objects.json", index)
 
 
 def _scene_objects() -> list[dict]:
