@@ -27,23 +27,51 @@ def heap_files(cfg: Any) -> list[Path]:
 def heap_input_hashes(config: Any) -> dict[str, str]:
     """Fingerprint inputs: the content of every heap evaluated (a regenerated heap reruns) and of
     every Q-network named as dqn:PATH (a retrained one reruns)."""
-    from pushdqn.benchmark import BenchmarkError, file_sha256
+    from pipelines.stages import STAGES
+    from pushdqn.benchmark import BenchmarkError, file_sha256, heap_object_set
+    from pushdqn.heaps import HeapError
 
     cfg = config.pushdqn_eval
     try:
-        hashes = {
-            f"{heap.parent.name}/{heap.name}": hashlib.sha256(heap.read_bytes()).hexdigest()
-            for heap in heap_files(cfg)
-        }
+        heaps = heap_files(cfg)
     except BenchmarkError:
         # `pipelines status` plans every stage: say "missing heaps" in the fingerprint and
         # leave the error to the run, which explains how to make them.
-        hashes = {"missing heaps": str(cfg.heaps_dir)}
+        heaps = []
+    hashes = {
+        f"{heap.parent.name}/{heap.name}": hashlib.sha256(heap.read_bytes()).hexdigest()
+        for heap in heaps
+    } or {"missing heaps": str(cfg.heaps_dir)}
+    # The decomposition the heaps are simulated with (frozen meshes, objects settings, coacd).
+    for name in sorted({heap_object_set(heap) for heap in heaps}):
+        try:
+            objects = runner.plan_stage(STAGES, heap_objects_config(config, name), "objects")
+            hashes[f"objects:{name}"] = objects[-1].fingerprint
+        except HeapError:
+            hashes[f"objects:{name}"] = "missing frozen meshes"
     for spec in cfg.policies:
         path = Path(spec[4:]).expanduser() if spec.startswith("dqn:") else None
         if path is not None:
             hashes[spec] = file_sha256(path) if path.is_file() else "missing"
     return hashes
+
+
+def heap_objects_config(config: Any, object_set: str) -> Any:
+    """`config` with its `objects` section set to the frozen meshes of a heap's object set
+    (`pushdqn_eval.objects_dir`/benchmark-<set>), decomposed with the config's settings."""
+    from datagen.objects import MANIFEST
+    from pushdqn.heaps import HeapError, frozen_set_name
+
+    objects_dir = Path(config.pushdqn_eval.objects_dir)
+    name = frozen_set_name(object_set)
+    if not (objects_dir / name / MANIFEST).is_file():
+        raise HeapError(
+            f"the heaps of object set '{object_set}' load from its frozen meshes in "
+            f"{objects_dir / name}, which are missing: restore them with `git checkout -- "
+            f"{objects_dir}`, point pushdqn_eval.objects_dir at them, or make new heaps (and "
+            "their frozen meshes) with `python scripts/make_benchmark_heaps.py --freeze`"
+        )
+    return runner.replace_section(config, "objects", set=name, objects_root=str(objects_dir))
 
 
 def object_runs(config: Any, heaps: list[Path]) -> dict[str, Path]:
@@ -53,7 +81,7 @@ def object_runs(config: Any, heaps: list[Path]) -> dict[str, Path]:
 
     runs = {}
     for name in sorted({heap_object_set(heap) for heap in heaps}):
-        with_set = runner.replace_section(config, "objects", set=name)
+        with_set = heap_objects_config(config, name)
         runs[name] = runner.run_stage(STAGES, with_set, "objects")[-1].run_dir
     return runs
 

@@ -19,7 +19,6 @@ seed for every policy, so the stochastic baselines face the same heap order.
 
 from __future__ import annotations
 
-import dataclasses
 import hashlib
 import json
 import logging
@@ -174,22 +173,24 @@ class EnvFactory:
 
     def __call__(self, object_set: str, condition: int):
         from datagen.objects import load_assets
-        from maskrg.scorer import Scorer
-        from pushdqn.env import EnvConfig, PushEnv
+        from pushdqn.scoring import ScoredEnvSpec, make_scored_env
 
         if object_set not in self.objects_dirs:
             raise BenchmarkError(
                 f"no object set {object_set!r} for the heaps: have {sorted(self.objects_dirs)}"
             )
         mask, success = CONDITIONS[condition]
-        proposals = (self.scorer_proposals, self.scorer_proposals)
-        scorer = Scorer(self.scorer_checkpoint, mask, mask, device=self.device, proposals=proposals)
-        camera_px = self.camera_px or int(scorer.meta["native_size"])
-        datagen_cfg = dataclasses.replace(self.datagen, image_size=camera_px)
-        env_cfg = EnvConfig(max_pushes=self.max_pushes, success_threshold=success)
-        return PushEnv(
-            load_assets(Path(self.objects_dirs[object_set])), datagen_cfg, scorer, env_cfg
+        spec = ScoredEnvSpec(
+            scorer_checkpoint=self.scorer_checkpoint,
+            confidence=mask,
+            iou=mask,
+            success_threshold=success,
+            max_pushes=self.max_pushes,
+            scorer_proposals=self.scorer_proposals,
+            camera_px=self.camera_px,
+            device=self.device,
         )
+        return make_scored_env(load_assets(Path(self.objects_dirs[object_set])), self.datagen, spec)
 
 
 # --------------------------------------------------------------------------- episodes

@@ -45,6 +45,11 @@ class PushDQNEvalConfig:
     heaps_dir: str = _help(
         "data/benchmark", "folder with taskT/heap_*.json (scripts/make_benchmark_heaps.py)"
     )
+    objects_dir: str = _help(
+        "data/benchmark/objects",
+        "frozen meshes of the heaps' object sets (benchmark-<set>/, exact copies made with the "
+        "heaps), so no geometry library upgrade can change the benchmark",
+    )
     max_pushes: int = _help(30, "an episode fails after this many pushes")
     dedupe_deterministic: bool = _help(
         True,

@@ -7,6 +7,10 @@
 Loading places every object at its settled pose without simulating, so a heap renders the same
 depth image every time. Asset hashes are checked: a heap made with other meshes or another
 decomposition is refused, with what to do.
+
+A heap of set S is loaded with the frozen copy of S's meshes, the object set `benchmark-S`
+committed beside the heaps (`datagen.objects.freeze_set`), not with S as the installed geometry
+libraries build it today.
 """
 
 from __future__ import annotations
@@ -21,6 +25,12 @@ import numpy as np
 from datagen.scene import CompiledScene, pose_of
 
 FORMAT = "push-to-see-heap/1"
+FROZEN_PREFIX = "benchmark-"
+
+
+def frozen_set_name(object_set: str) -> str:
+    """The frozen object set the heaps of `object_set` load from."""
+    return f"{FROZEN_PREFIX}{object_set}"
 
 
 class HeapError(ValueError):

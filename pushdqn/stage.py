@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 from pathlib import Path
 
 
@@ -10,23 +9,22 @@ def make_env(config, objects_dir: Path, checkpoint: Path):
     """The training environment of a [pushdqn] config: the Mask-RG scorer at the condition's
     thresholds (the paper ties confidence and IoU to the mask threshold), heaps of the set."""
     from datagen.objects import load_assets
-    from maskrg.scorer import Scorer
-    from pushdqn.env import EnvConfig, PushEnv
+    from pushdqn.scoring import ScoredEnvSpec, make_scored_env
 
     cfg = config.pushdqn
-    proposals = (cfg.scorer_proposals, cfg.scorer_proposals)
-    scorer = Scorer(
-        checkpoint, cfg.mask_threshold, cfg.mask_threshold, device=cfg.device, proposals=proposals
-    )
-    camera_px = cfg.camera_px or int(scorer.meta["native_size"])
-    datagen_cfg = dataclasses.replace(config.datagen, image_size=camera_px)
-    env_cfg = EnvConfig(
+    spec = ScoredEnvSpec(
+        scorer_checkpoint=checkpoint,
+        confidence=cfg.mask_threshold,
+        iou=cfg.mask_threshold,
+        success_threshold=cfg.success_threshold,
+        max_pushes=cfg.max_pushes,
+        scorer_proposals=cfg.scorer_proposals,
+        camera_px=cfg.camera_px,
+        device=cfg.device,
         min_objects=cfg.min_objects,
         max_objects=cfg.max_objects,
-        max_pushes=cfg.max_pushes,
-        success_threshold=cfg.success_threshold,
     )
-    return PushEnv(load_assets(objects_dir), datagen_cfg, scorer, env_cfg)
+    return make_scored_env(load_assets(objects_dir), config.datagen, spec)
 
 
 def run_train(ctx) -> None:

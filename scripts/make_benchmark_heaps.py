@@ -3,15 +3,18 @@
     Task 1: 28 objects of `parts` drawn from 15 of its 18 types (at most 4 of a type)
     Task 2: 30 objects of `blocks` drawn from its 8 types
 
-    .venv/bin/python scripts/make_benchmark_heaps.py [--heaps 10] [--out data/benchmark]
+    .venv/bin/python scripts/make_benchmark_heaps.py [--heaps 10] [--out data/benchmark] [--freeze]
     .venv/bin/python scripts/make_benchmark_heaps.py --preset smoke --heaps 2 --out data/benchmark/smoke
 
 Heap i of a task is seeded by SeedSequence([task, i]) (a rejected attempt moves on to the next
 derived seed), settled with datagen's drop-and-settle and saved as JSON with object names, asset
-hashes and poses (pushdqn.heaps). The object sets are decomposed through the `objects` stage
-with the preset's settings (default: paper, which the cpu preset shares), so the asset hashes are
-the ones `pipelines run objects` gives with that preset; the smoke preset's coarse decomposition
-has its own two heaps per task under data/benchmark/smoke.
+hashes and poses (pushdqn.heaps). The heaps are made of the frozen meshes of their object sets
+(`--objects-dir`, default data/benchmark/objects/benchmark-<set>, what the benchmark loads);
+`--freeze` first writes those frozen copies anew from the procedural sets as the installed
+geometry libraries build them (a deliberate change of the benchmark: every heap must then be
+remade). The frozen sets are decomposed through the `objects` stage with the preset's settings
+(default: paper, which the cpu preset shares); the smoke preset's coarse decomposition has its
+own two heaps per task under data/benchmark/smoke.
 """
 
 from __future__ import annotations
@@ -27,11 +30,12 @@ import numpy as np  # noqa: E402
 import datagen  # noqa: E402, F401  (GL backend before mujoco)
 from datagen import physics  # noqa: E402
 from datagen.generate import HeapWorker  # noqa: E402
-from datagen.objects import load_assets  # noqa: E402
+from datagen.objects import freeze_set, load_assets, load_set  # noqa: E402
 from pipelines import config as config_mod  # noqa: E402
 from pipelines import runner  # noqa: E402
+from pipelines.evaluation import heap_objects_config  # noqa: E402
 from pipelines.stages import STAGES  # noqa: E402
-from pushdqn.heaps import heap_document, save_heap  # noqa: E402
+from pushdqn.heaps import frozen_set_name, heap_document, save_heap  # noqa: E402
 
 TASKS = {
     # task: (object set, objects per heap, types per heap)
@@ -54,10 +58,16 @@ def choose(worker: HeapWorker, n_objects: int, n_types: int, rng: np.random.Gene
     return chosen
 
 
-def make_task(task: int, heaps: int, out: Path, preset: str, overrides: list[str]) -> None:
+def make_task(
+    task: int, heaps: int, out: Path, preset: str, overrides: list[str], freeze: bool
+) -> None:
     set_name, n_objects, n_types = TASKS[task]
-    cfg = config_mod.load_config(preset, overrides=[f"objects.set={set_name}", *overrides])
-    plan = runner.run_stage(STAGES, cfg, "objects")
+    cfg = config_mod.load_config(preset, overrides=overrides)
+    objects_dir = Path(cfg.pushdqn_eval.objects_dir)
+    if freeze:
+        builtin = load_set(set_name, Path(cfg.objects.objects_root))
+        print(f"froze {freeze_set(builtin, objects_dir, frozen_set_name(set_name))}")
+    plan = runner.run_stage(STAGES, heap_objects_config(cfg, set_name), "objects")
     worker = HeapWorker(load_assets(plan[-1].run_dir), cfg.datagen, seed=0)
     try:
         for i in range(heaps):
@@ -96,9 +106,14 @@ def main() -> None:
     parser.add_argument(
         "--set", action="append", default=[], help="config override (e.g. cache_root=...)"
     )
+    parser.add_argument(
+        "--freeze",
+        action="store_true",
+        help="first write the frozen meshes anew from the procedural sets (pushdqn_eval.objects_dir)",
+    )
     args = parser.parse_args()
     for task in args.tasks:
-        make_task(task, args.heaps, args.out, args.preset, args.set)
+        make_task(task, args.heaps, args.out, args.preset, args.set, args.freeze)
 
 
 if __name__ == "__main__":

@@ -1,4 +1,5 @@
-"""Shared fixtures: a decomposed `blocks` set (cheap: ~1 s of coacd) and tiny datagen configs."""
+"""Shared fixtures: the decomposed `blocks` set and its frozen benchmark copy (cheap: ~1 s of coacd
+each) and tiny datagen configs."""
 
 from __future__ import annotations
 
@@ -31,6 +32,26 @@ def blocks_run(tmp_path_factory) -> Path:
 @pytest.fixture(scope="session")
 def blocks_assets(blocks_run):
     return objects.load_assets(blocks_run)
+
+
+BENCHMARK_OBJECTS = Path(__file__).resolve().parents[1] / "data" / "benchmark" / "objects"
+
+
+@pytest.fixture(scope="session")
+def frozen_blocks_run(tmp_path_factory) -> Path:
+    """An objects-stage output folder for the frozen `blocks` meshes the benchmark heaps load
+    from (data/benchmark/objects/benchmark-blocks): the geometry the heaps were made with,
+    whatever the installed geometry libraries build today."""
+    root = tmp_path_factory.mktemp("frozen_blocks")
+    obj_set = objects.load_set("benchmark-blocks", BENCHMARK_OBJECTS)
+    params = objects.DecompositionParams.from_config(ObjectsConfig())
+    objects.decompose_set(obj_set, params, root / "cache", root / "run", workers=1)
+    return root / "run"
+
+
+@pytest.fixture(scope="session")
+def frozen_blocks_assets(frozen_blocks_run):
+    return objects.load_assets(frozen_blocks_run)
 
 
 def tiny_datagen_config(**changes) -> DatagenConfig:

@@ -89,13 +89,13 @@ class OracleFactory:
 
 
 @pytest.fixture(scope="module")
-def heaps_dir(tmp_path_factory, blocks_run, blocks_assets) -> Path:
+def heaps_dir(tmp_path_factory, frozen_blocks_run, frozen_blocks_assets) -> Path:
     """Two 6-block heaps per task, saved as benchmark heap files."""
     from pushdqn.env import EnvConfig, PushEnv
 
     root = tmp_path_factory.mktemp("heaps")
     env = PushEnv(
-        blocks_assets, tiny_datagen_config(image_size=128), OracleScorer(), EnvConfig(6, 6)
+        frozen_blocks_assets, tiny_datagen_config(image_size=128), OracleScorer(), EnvConfig(6, 6)
     )
     try:
         for task in (1, 2):
@@ -131,9 +131,9 @@ def _run(cfg, factory, out, seed=0):
 
 
 @pytest.fixture(scope="module")
-def uninterrupted(tmp_path_factory, heaps_dir, blocks_run) -> Path:
+def uninterrupted(tmp_path_factory, heaps_dir, frozen_blocks_run) -> Path:
     out = tmp_path_factory.mktemp("uninterrupted")
-    _run(_cfg(heaps_dir), OracleFactory(blocks_run, 3), out)
+    _run(_cfg(heaps_dir), OracleFactory(frozen_blocks_run, 3), out)
     return out
 
 
@@ -169,10 +169,12 @@ def test_an_evaluation_writes_every_output(uninterrupted):
     assert "| Heuristic (highest point) |" in (out / "table1.md").read_text()
 
 
-def test_episodes_are_reproducible_from_their_seed(uninterrupted, heaps_dir, blocks_run, tmp_path):
+def test_episodes_are_reproducible_from_their_seed(
+    uninterrupted, heaps_dir, frozen_blocks_run, tmp_path
+):
     _run(
         _cfg(heaps_dir, policies=("random",), cells=("task1:2",)),
-        OracleFactory(blocks_run, 3),
+        OracleFactory(frozen_blocks_run, 3),
         tmp_path,
     )
     again = (tmp_path / "episodes" / "random" / "task1_cond2" / "ep001.json").read_text()
@@ -182,21 +184,21 @@ def test_episodes_are_reproducible_from_their_seed(uninterrupted, heaps_dir, blo
 
 
 def test_an_interrupted_evaluation_resumes_to_the_same_table(
-    uninterrupted, heaps_dir, blocks_run, tmp_path
+    uninterrupted, heaps_dir, frozen_blocks_run, tmp_path
 ):
     cfg = _cfg(heaps_dir)
     with pytest.raises(KeyboardInterrupt):
-        _run(cfg, OracleFactory(blocks_run, 3, fail_after_steps=5), tmp_path)
+        _run(cfg, OracleFactory(frozen_blocks_run, 3, fail_after_steps=5), tmp_path)
     done = list((tmp_path / "episodes").rglob("ep*.json"))
     assert 0 < len(done) < 12 and not (tmp_path / "table1.md").exists()
-    _run(cfg, OracleFactory(blocks_run, 3), tmp_path)
+    _run(cfg, OracleFactory(frozen_blocks_run, 3), tmp_path)
     assert (tmp_path / "table1.md").read_text() == (uninterrupted / "table1.md").read_text()
     assert json.loads((tmp_path / "summary.json").read_text()) == json.loads(
         (uninterrupted / "summary.json").read_text()
     )
 
 
-def test_a_half_written_record_is_run_again(uninterrupted, heaps_dir, blocks_run, tmp_path):
+def test_a_half_written_record_is_run_again(uninterrupted, heaps_dir, frozen_blocks_run, tmp_path):
     import shutil
 
     out = tmp_path / "copy"
@@ -204,21 +206,23 @@ def test_a_half_written_record_is_run_again(uninterrupted, heaps_dir, blocks_run
     broken = out / "episodes" / "random" / "task2_cond1" / "ep001.json"
     broken.write_text('{"policy": "random", "ce')  # a write cut short
     (out / "table1.md").unlink()
-    _run(_cfg(heaps_dir), OracleFactory(blocks_run, 3), out)
+    _run(_cfg(heaps_dir), OracleFactory(frozen_blocks_run, 3), out)
     assert json.loads(broken.read_text())["episode"] == 1
     assert (out / "table1.md").read_text() == (uninterrupted / "table1.md").read_text()
 
 
-def test_resuming_into_another_benchmarks_folder_is_refused(uninterrupted, heaps_dir, blocks_run):
+def test_resuming_into_another_benchmarks_folder_is_refused(
+    uninterrupted, heaps_dir, frozen_blocks_run
+):
     with pytest.raises(BenchmarkError, match="different seed"):
-        _run(_cfg(heaps_dir), OracleFactory(blocks_run, 3), uninterrupted, seed=1)
+        _run(_cfg(heaps_dir), OracleFactory(frozen_blocks_run, 3), uninterrupted, seed=1)
 
 
 def test_an_unstable_push_fails_the_episode_and_the_benchmark_goes_on(
-    heaps_dir, blocks_run, tmp_path
+    heaps_dir, frozen_blocks_run, tmp_path
 ):
     cfg = _cfg(heaps_dir, policies=("heuristic",), cells=("task1:2",), episodes=2)
-    _run(cfg, OracleFactory(blocks_run, 3, fail_after_steps=1, unstable=True), tmp_path)
+    _run(cfg, OracleFactory(frozen_blocks_run, 3, fail_after_steps=1, unstable=True), tmp_path)
     first = json.loads((tmp_path / "episodes/heuristic/task1_cond2/ep000.json").read_text())
     assert first["error"] and "non-finite" in first["error"]
     assert not first["success"] and first["pushes"] == 1  # the push before the blow-up
@@ -234,8 +238,10 @@ def test_recall_at_085_counts_matches_above_the_iou_over_all_objects():
     assert recall_at(SimpleNamespace(n_objects=4, ious=(0.82, 0.90, 0.0))) == 0.25
 
 
-def test_parallel_workers_give_the_serial_result(uninterrupted, heaps_dir, blocks_run, tmp_path):
-    _run(_cfg(heaps_dir, workers=2), OracleFactory(blocks_run, 3), tmp_path)
+def test_parallel_workers_give_the_serial_result(
+    uninterrupted, heaps_dir, frozen_blocks_run, tmp_path
+):
+    _run(_cfg(heaps_dir, workers=2), OracleFactory(frozen_blocks_run, 3), tmp_path)
     assert json.loads((tmp_path / "summary.json").read_text()) == json.loads(
         (uninterrupted / "summary.json").read_text()
     )
@@ -246,7 +252,7 @@ def _episode(out: Path, slug: str, episode: int) -> dict:
     return {k: v for k, v in json.loads(path.read_text()).items() if k not in ("seconds", "seed")}
 
 
-def test_a_deterministic_dqn_policy_runs_once_per_heap(heaps_dir, blocks_run, tmp_path):
+def test_a_deterministic_dqn_policy_runs_once_per_heap(heaps_dir, frozen_blocks_run, tmp_path):
     import torch
 
     from pushdqn.policy import PushQNet
@@ -259,7 +265,7 @@ def test_a_deterministic_dqn_policy_runs_once_per_heap(heaps_dir, blocks_run, tm
     (spec,) = [policy_spec(p) for p in cfg.policies]
     jobs, copies = plan(cfg, [spec], 0)
     assert [j.episode for j in jobs] == [0, 1] and len(copies) == 5
-    summary = _run(cfg, OracleFactory(blocks_run, 2), tmp_path / "eval")
+    summary = _run(cfg, OracleFactory(frozen_blocks_run, 2), tmp_path / "eval")
     (cell,) = summary["cells"]["task1:2"].values()
     assert cell["n_episodes"] == 5 and cell["n_distinct"] == 2
     records = [
@@ -274,7 +280,9 @@ def test_a_deterministic_dqn_policy_runs_once_per_heap(heaps_dir, blocks_run, tm
     # (the seeds differ; a greedy policy does not use them).
     again = tmp_path / "again"
     summary = _run(
-        replace(cfg, episodes=4, dedupe_deterministic=False), OracleFactory(blocks_run, 2), again
+        replace(cfg, episodes=4, dedupe_deterministic=False),
+        OracleFactory(frozen_blocks_run, 2),
+        again,
     )
     assert len(list((again / "episodes").rglob("ep*.json"))) == 4
     for a, b in ((0, 2), (1, 3)):
@@ -365,3 +373,36 @@ def test_the_cli_evaluates_a_policy_with_a_real_scorer_and_resumes(heaps_dir, tm
     assert cli.main(argv) == 0  # everything on disk: nothing reruns, the same records
     assert (out / "episodes.jsonl").read_text() == first
     assert cli.main([*argv, "--set", "seed=5"]) == cli.EXIT_EXPECTED_ERROR  # another benchmark
+
+
+def test_play_scores_as_the_benchmark_does(heaps_dir, tmp_path, monkeypatch):
+    # `pipelines play` builds its environment with the benchmark's builder: the scorer keeps the
+    # proposals and device of [pushdqn_eval] (not the checkpoint's own 50 here) and the camera
+    # renders at the scorer's training size.
+    import pushdqn.play
+    from pipelines import cli
+
+    seen = {}
+
+    def fake_play(env, policy, out_dir, heap, seed, max_pushes, last_prediction):
+        seen["env"], seen["prediction"] = env, last_prediction
+        obs, info = env.reset(options={"heap": heap})
+        row = {"score": info["score"], "n_false_neg": info["n_false_neg"]}
+        return [row]
+
+    monkeypatch.setattr(pushdqn.play, "play", fake_play)
+    ckpt = untrained_maskrg_checkpoint(tmp_path / "maskrg.pt")
+    argv = [
+        "play",
+        *("--checkpoint", str(ckpt), "--heap", str(heaps_dir / "task2" / "heap_00.json")),
+        *("--preset", "smoke", "--out", str(tmp_path / "play")),
+        *("--set", f"run_root={tmp_path / 'runs'}", "--set", f"cache_root={tmp_path / 'cache'}"),
+        *("--set", "pushdqn_eval.scorer_proposals=123", "--set", "pushdqn_eval.device=cpu"),
+    ]
+    assert cli.main(argv) == 0
+    scorer = seen["env"].score_fn
+    assert scorer.model.rpn._pre_nms_top_n["testing"] == 123
+    assert scorer.model.rpn._post_nms_top_n["testing"] == 123
+    assert str(scorer.device) == "cpu"
+    assert seen["env"].scene.camera.width == int(scorer.meta["native_size"]) == 64
+    assert seen["prediction"]() is scorer.last_prediction is not None

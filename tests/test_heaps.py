@@ -1,18 +1,39 @@
-"""The committed benchmark heaps load with our own decomposition and render identically."""
+"""The committed benchmark heaps: their frozen meshes, reloading, and what a geometry drift does.
+
+The heaps load from frozen copies of their object sets' meshes (data/benchmark/objects), so a
+geometry library that tessellates differently cannot change the benchmark; a drift of the
+procedural sets themselves is caught here, naming the shapes.
+"""
 
 from __future__ import annotations
 
+import importlib.metadata
 import json
+import shutil
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from datagen import objects, shapes
+from datagen.config import ObjectsConfig
+from datagen.errors import ObjectSetError
 from datagen.generate import HeapWorker
-from pushdqn.heaps import HeapError, load_heap
-from tests.conftest import tiny_datagen_config
+from pushdqn.heaps import HeapError, frozen_set_name, load_heap
+from tests.conftest import BENCHMARK_OBJECTS, tiny_datagen_config
 
-BENCHMARK = Path(__file__).resolve().parents[1] / "data" / "benchmark"
+BENCHMARK = BENCHMARK_OBJECTS.parent
+
+
+def _heap_files() -> list[Path]:
+    return sorted(BENCHMARK.glob("**/task*/heap_*.json"))
+
+
+def _frozen_sets() -> list[objects.ObjectSet]:
+    return [
+        objects.load_set(manifest.parent.name, BENCHMARK_OBJECTS)
+        for manifest in sorted(BENCHMARK_OBJECTS.glob(f"*/{objects.MANIFEST}"))
+    ]
 
 
 def test_there_are_ten_heaps_per_task_with_the_papers_counts():
@@ -25,18 +46,98 @@ def test_there_are_ten_heaps_per_task_with_the_papers_counts():
             assert len({o["name"] for o in doc["objects"]}) == n_types
 
 
+def test_every_heap_is_made_of_its_frozen_meshes():
+    frozen = {s.name: {spec.name: spec.mesh_sha256 for spec in s.objects} for s in _frozen_sets()}
+    assert _heap_files()
+    for path in _heap_files():
+        doc = json.loads(path.read_text())
+        meshes = frozen[frozen_set_name(doc["object_set"])]
+        for obj in doc["objects"]:
+            assert obj["asset_hash"] == meshes[obj["name"]], f"{path}: {obj['body']}"
+
+
+def test_the_procedural_sets_still_build_the_frozen_meshes(tmp_path):
+    drift = {s.name: objects.frozen_drift(s, tmp_path) for s in _frozen_sets()}
+    drift = {name: changed for name, changed in drift.items() if changed}
+    if drift:
+        installed = {d: importlib.metadata.version(d) for d in objects.GEOMETRY_DISTRIBUTIONS}
+        made_with = json.loads(
+            (BENCHMARK_OBJECTS / next(iter(drift)) / "manifest.json").read_text()
+        )
+        pytest.fail(
+            f"the installed geometry libraries {installed} no longer build these shapes as the "
+            f"benchmark's frozen copies (made with {made_with['frozen_with']}): {drift}. The "
+            "benchmark still loads its frozen copies, but datasets and training heaps of these "
+            "sets now differ from them. Install the lock (`make install`), or if the upgrade is "
+            "deliberate, remake the heaps and their frozen meshes with "
+            "`python scripts/make_benchmark_heaps.py --freeze` and say so in the README."
+        )
+
+
+def test_a_changed_shape_is_named_and_the_heaps_still_load(monkeypatch, tmp_path, worker):
+    # What a geometry library upgrade does to the procedural cylinders, simulated (on top of
+    # whatever the installed libraries already changed, which the test above reports).
+    frozen = objects.load_set("benchmark-blocks", BENCHMARK_OBJECTS)
+    before = {d.split()[0] for d in objects.frozen_drift(frozen, tmp_path)}
+    real = shapes.build_shape
+
+    def retessellated(set_name, shape):
+        mesh = real(set_name, shape)
+        if shape.startswith("cylinder"):
+            mesh.vertices = mesh.vertices * 1.0001
+        return mesh
+
+    monkeypatch.setattr(shapes, "build_shape", retessellated)
+    drift = {d.split()[0] for d in objects.frozen_drift(frozen, tmp_path)}
+    assert drift == before | {"cylinder_short", "cylinder_tall"}
+    load_heap(BENCHMARK / "task2" / "heap_00.json", worker.scene)  # the frozen copies: unchanged
+
+
+def test_freezing_keeps_every_mesh_exactly(tmp_path):
+    builtin = objects.load_set("blocks", tmp_path)
+    objects.freeze_set(builtin, tmp_path / "frozen", "frozen-blocks")
+    frozen = objects.load_set("frozen-blocks", tmp_path / "frozen")
+    assert [s.name for s in frozen.objects] == [s.name for s in builtin.objects]
+    for a, b in zip(builtin.objects, frozen.objects, strict=True):
+        ma, mb = objects.load_mesh(builtin, a), objects.load_mesh(frozen, b)
+        assert np.array_equal(ma.vertices, mb.vertices) and np.array_equal(ma.faces, mb.faces)
+        assert objects.mesh_hash(mb) == b.mesh_sha256 == objects.mesh_hash(ma)
+        assert b.density_kg_m3 == a.density_kg_m3 and b.max_instances == a.max_instances
+    # Its files are fingerprint inputs of the `objects` stage, like any imported set's.
+    cfg = ObjectsConfig(set="frozen-blocks", objects_root=str(tmp_path / "frozen"))
+    assert set(objects.set_input_hashes(cfg)) == {
+        "manifest.json",
+        *(s.source for s in frozen.objects),
+    }
+
+
+def test_an_edited_frozen_mesh_is_refused(tmp_path):
+    shutil.copytree(BENCHMARK_OBJECTS / "benchmark-blocks", tmp_path / "benchmark-blocks")
+    frozen = objects.load_set("benchmark-blocks", tmp_path)
+    cube = next(s for s in frozen.objects if s.name == "cube")
+    path = tmp_path / "benchmark-blocks" / cube.source
+    with np.load(path) as data:
+        vertices, faces = data["vertices"] * 1.01, data["faces"]
+    np.savez_compressed(path, vertices=vertices, faces=faces)
+    with pytest.raises(ObjectSetError, match="does not hold the geometry its manifest records"):
+        objects.load_mesh(frozen, cube)
+    path.unlink()
+    with pytest.raises(ObjectSetError, match="git checkout"):
+        objects.load_mesh(frozen, cube)
+
+
 @pytest.fixture(scope="module")
-def worker(blocks_assets):
-    w = HeapWorker(blocks_assets, tiny_datagen_config(image_size=256), seed=0)
+def worker(frozen_blocks_assets):
+    w = HeapWorker(frozen_blocks_assets, tiny_datagen_config(image_size=256), seed=0)
     yield w
     w.close()
 
 
 def test_task2_heaps_reload_to_the_same_depth(worker):
     for path in sorted((BENCHMARK / "task2").glob("heap_*.json"))[:3]:
-        objects = json.loads(path.read_text())["objects"]
-        load_heap(path, worker.scene)  # asset hashes match our decomposition of `blocks`
-        entries = [{**o, "instance_id": k + 1} for k, o in enumerate(objects)]
+        objects_ = json.loads(path.read_text())["objects"]
+        load_heap(path, worker.scene)  # asset hashes match the frozen meshes
+        entries = [{**o, "instance_id": k + 1} for k, o in enumerate(objects_)]
         first, second = worker.pose_scene(entries), worker.pose_scene(entries)
         assert np.abs(first.depth_m - second.depth_m).max() < 1e-3
         assert len(np.unique(first.instance_ids)) > 20  # most of the 30 blocks are visible

@@ -1,0 +1,52 @@
+"""The scored push environment: a `PushEnv` with the frozen Mask-RG as its score function.
+
+One builder for every caller (training, the benchmark, `pipelines play`), so they cannot drift
+apart in how a heap is scored: thresholds, the RPN proposals the scorer keeps, the device and the
+camera size (the scorer's training size unless set) all come from one `ScoredEnvSpec`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from pushdqn.env import EnvConfig, PushEnv
+
+
+@dataclass(frozen=True)
+class ScoredEnvSpec:
+    scorer_checkpoint: Path  # a train-maskrg checkpoint (best.pt)
+    confidence: float  # detections below it never count (the paper ties it to `iou`)
+    iou: float  # a true detection's mask IoU with its object must exceed it
+    success_threshold: float  # an episode succeeds when M exceeds it
+    max_pushes: int
+    scorer_proposals: int = 300  # RPN proposals per level and kept after NMS
+    camera_px: int = 0  # 0: the size the scorer was trained on
+    device: str = "auto"
+    min_objects: int = EnvConfig.min_objects  # of a random heap (reset without a heap file)
+    max_objects: int = EnvConfig.max_objects
+
+
+def make_scored_env(assets: list[Any], datagen_cfg: Any, spec: ScoredEnvSpec) -> PushEnv:
+    """A push environment over `assets` (datagen's ObjectAssets) with physics and rendering from
+    `datagen_cfg`, scored by the Mask-RG of `spec`."""
+    from maskrg.scorer import Scorer
+
+    proposals = (spec.scorer_proposals, spec.scorer_proposals)
+    scorer = Scorer(
+        Path(spec.scorer_checkpoint),
+        spec.confidence,
+        spec.iou,
+        device=spec.device,
+        proposals=proposals,
+    )
+    camera_px = spec.camera_px or int(scorer.meta["native_size"])
+    env_cfg = EnvConfig(
+        min_objects=spec.min_objects,
+        max_objects=spec.max_objects,
+        max_pushes=spec.max_pushes,
+        success_threshold=spec.success_threshold,
+    )
+    return PushEnv(assets, dataclasses.replace(datagen_cfg, image_size=camera_px), scorer, env_cfg)
