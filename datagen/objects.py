@@ -13,13 +13,12 @@ parameters, so the second decomposition of the same mesh costs nothing.
 from __future__ import annotations
 
 import hashlib
-import importlib.metadata
 import json
 import logging
 import multiprocessing
 import os
 import re
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
@@ -181,11 +180,15 @@ def _load_frozen(path: Path, spec: ObjectSpec) -> trimesh.Trimesh:
     return mesh
 
 
-def freeze_set(obj_set: ObjectSet, objects_root: Path, name: str) -> Path:
+def freeze_set(
+    obj_set: ObjectSet, objects_root: Path, name: str, frozen_with: Mapping[str, str]
+) -> Path:
     """Write the exact geometry of every object of `obj_set` as the frozen set `name` under
     `objects_root` (meshes/<object>.npz and manifest.json, each written atomically); returns the
-    manifest's path. Loading the frozen set gives meshes with the same `mesh_hash` (the heaps'
-    asset hashes) whatever trimesh and manifold3d versions are installed then."""
+    manifest's path. `frozen_with` (what made the meshes: the versions of
+    GEOMETRY_DISTRIBUTIONS) is recorded in the manifest. Loading the frozen set gives meshes
+    with the same `mesh_hash` (the heaps' asset hashes) whatever trimesh and manifold3d versions
+    are installed then."""
     if name in shapes.BUILTIN_SETS or not re.fullmatch(r"[A-Za-z0-9_\-]+", name):
         raise ObjectSetError(
             f"bad frozen set name '{name}': use letters, digits, '_' or '-', not a built-in set"
@@ -205,16 +208,10 @@ def freeze_set(obj_set: ObjectSet, objects_root: Path, name: str) -> Path:
         )
         os.replace(tmp, path)
         specs.append(replace(spec, source=rel, scale=1.0, mesh_sha256=mesh_hash(mesh)))
-    versions = {}
-    for dist in GEOMETRY_DISTRIBUTIONS:
-        try:
-            versions[dist] = importlib.metadata.version(dist)
-        except importlib.metadata.PackageNotFoundError:
-            versions[dist] = "not installed"
     manifest = {
         "name": name,
         "frozen_from": obj_set.name,
-        "frozen_with": versions,
+        "frozen_with": dict(frozen_with),
         "objects": [asdict(s) for s in specs],
     }
     write_json_atomic(set_dir / MANIFEST, manifest)

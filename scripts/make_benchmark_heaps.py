@@ -30,9 +30,9 @@ import numpy as np  # noqa: E402
 import datagen  # noqa: E402, F401  (GL backend before mujoco)
 from datagen import physics  # noqa: E402
 from datagen.generate import HeapWorker  # noqa: E402
-from datagen.objects import freeze_set, load_assets, load_set  # noqa: E402
+from datagen.objects import GEOMETRY_DISTRIBUTIONS, freeze_set, load_assets, load_set  # noqa: E402
+from pipelines import cache, runner  # noqa: E402
 from pipelines import config as config_mod  # noqa: E402
-from pipelines import runner  # noqa: E402
 from pipelines.evaluation import heap_objects_config  # noqa: E402
 from pipelines.stages import STAGES  # noqa: E402
 from pushdqn.heaps import frozen_set_name, heap_document, save_heap  # noqa: E402
@@ -66,7 +66,9 @@ def make_task(
     objects_dir = Path(cfg.pushdqn_eval.objects_dir)
     if freeze:
         builtin = load_set(set_name, Path(cfg.objects.objects_root))
-        print(f"froze {freeze_set(builtin, objects_dir, frozen_set_name(set_name))}")
+        versions = cache.package_versions(GEOMETRY_DISTRIBUTIONS)
+        manifest = freeze_set(builtin, objects_dir, frozen_set_name(set_name), versions)
+        print(f"froze {manifest}")
     plan = runner.run_stage(STAGES, heap_objects_config(cfg, set_name), "objects")
     worker = HeapWorker(load_assets(plan[-1].run_dir), cfg.datagen, seed=0)
     try:

@@ -7,7 +7,6 @@ procedural sets themselves is caught here, naming the shapes.
 
 from __future__ import annotations
 
-import importlib.metadata
 import json
 import shutil
 from pathlib import Path
@@ -19,6 +18,7 @@ from datagen import objects, shapes
 from datagen.config import ObjectsConfig
 from datagen.errors import ObjectSetError
 from datagen.generate import HeapWorker
+from pipelines import cache
 from pushdqn.heaps import HeapError, frozen_set_name, load_heap
 from tests.conftest import BENCHMARK_OBJECTS, tiny_datagen_config
 
@@ -60,7 +60,7 @@ def test_the_procedural_sets_still_build_the_frozen_meshes(tmp_path):
     drift = {s.name: objects.frozen_drift(s, tmp_path) for s in _frozen_sets()}
     drift = {name: changed for name, changed in drift.items() if changed}
     if drift:
-        installed = {d: importlib.metadata.version(d) for d in objects.GEOMETRY_DISTRIBUTIONS}
+        installed = cache.package_versions(objects.GEOMETRY_DISTRIBUTIONS)
         made_with = json.loads(
             (BENCHMARK_OBJECTS / next(iter(drift)) / "manifest.json").read_text()
         )
@@ -95,9 +95,11 @@ def test_a_changed_shape_is_named_and_the_heaps_still_load(monkeypatch, tmp_path
 
 def test_freezing_keeps_every_mesh_exactly(tmp_path):
     builtin = objects.load_set("blocks", tmp_path)
-    objects.freeze_set(builtin, tmp_path / "frozen", "frozen-blocks")
+    objects.freeze_set(builtin, tmp_path / "frozen", "frozen-blocks", {"manifold3d": "x"})
     frozen = objects.load_set("frozen-blocks", tmp_path / "frozen")
     assert [s.name for s in frozen.objects] == [s.name for s in builtin.objects]
+    manifest = json.loads((tmp_path / "frozen" / "frozen-blocks" / objects.MANIFEST).read_text())
+    assert manifest["frozen_from"] == "blocks" and manifest["frozen_with"] == {"manifold3d": "x"}
     for a, b in zip(builtin.objects, frozen.objects, strict=True):
         ma, mb = objects.load_mesh(builtin, a), objects.load_mesh(frozen, b)
         assert np.array_equal(ma.vertices, mb.vertices) and np.array_equal(ma.faces, mb.faces)
