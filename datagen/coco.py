@@ -15,8 +15,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import secrets
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -25,6 +23,7 @@ from typing import Any
 import numpy as np
 from pycocotools import mask as mask_utils
 
+from common.files import write_text_atomic
 from datagen.errors import DatagenError
 
 
@@ -272,27 +271,7 @@ def write_json_atomic(path: Path, obj: Any) -> None:
             f"cannot write {path}: {exc}. Convert numpy values to Python int/float/list, "
             "bytes to str, and NaN to None first."
         ) from exc
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp")
-    try:
-        with open(tmp, "x", encoding="utf-8") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-    # Make the rename itself durable; some file systems cannot fsync a directory.
-    try:
-        dir_fd = os.open(path.parent, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(dir_fd)
-    except OSError:
-        pass
-    finally:
-        os.close(dir_fd)
+    write_text_atomic(path, text)
 
 
 # --------------------------------------------------------------------------- validating

@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
+from common.files import atomic_path, file_sha256, write_bytes_atomic
 from datagen import shapes
 from datagen.coco import write_json_atomic
 from datagen.errors import MeshError, ObjectSetError
@@ -133,14 +134,10 @@ def set_input_hashes(objects_config) -> dict[str, str]:
     obj_set = load_set(objects_config.set, Path(objects_config.objects_root))
     if obj_set.builtin:
         return {}
-    hashes = {MANIFEST: _file_sha256(obj_set.root / MANIFEST)}
+    hashes = {MANIFEST: file_sha256(obj_set.root / MANIFEST)}
     for spec in obj_set.objects:
-        hashes[spec.source] = _file_sha256(obj_set.root / spec.source)
+        hashes[spec.source] = file_sha256(obj_set.root / spec.source)
     return hashes
-
-
-def _file_sha256(path: Path) -> str:
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
 def load_mesh(obj_set: ObjectSet, spec: ObjectSpec) -> trimesh.Trimesh:
@@ -199,14 +196,12 @@ def freeze_set(
         mesh = load_mesh(obj_set, spec)
         rel = f"meshes/{spec.name}{FROZEN_SUFFIX}"
         path = set_dir / rel
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp{FROZEN_SUFFIX}")
-        np.savez_compressed(
-            tmp,
-            vertices=np.asarray(mesh.vertices, "<f8"),
-            faces=np.asarray(mesh.faces, "<i8"),
-        )
-        os.replace(tmp, path)
+        with atomic_path(path) as tmp:
+            np.savez_compressed(
+                tmp,
+                vertices=np.asarray(mesh.vertices, "<f8"),
+                faces=np.asarray(mesh.faces, "<i8"),
+            )
         specs.append(replace(spec, source=rel, scale=1.0, mesh_sha256=mesh_hash(mesh)))
     manifest = {
         "name": name,
@@ -385,9 +380,7 @@ def import_folder(
 
 
 def _write_mesh_atomic(mesh: trimesh.Trimesh, path: Path) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_bytes(trimesh.exchange.ply.export_ply(mesh, encoding="binary"))
-    os.replace(tmp, path)
+    write_bytes_atomic(path, trimesh.exchange.ply.export_ply(mesh, encoding="binary"))
 
 
 # --------------------------------------------------------------------------- decomposition
@@ -471,10 +464,8 @@ def decompose(
     arrays: dict[str, np.ndarray] = {"n_hulls": np.array(len(hulls))}
     for i, (v, f) in enumerate(hulls):
         arrays[f"v{i}"], arrays[f"f{i}"] = v, f
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.npz")
-    np.savez(tmp, **arrays)
-    os.replace(tmp, path)
+    with atomic_path(path) as tmp:
+        np.savez(tmp, **arrays)
     return hulls, False
 
 
@@ -539,10 +530,8 @@ def save_asset(asset: ObjectAsset, path: Path) -> None:
     }
     for i, (v, f) in enumerate(asset.hulls):
         arrays[f"hull{i}_v"], arrays[f"hull{i}_f"] = v, f
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.tmp.npz")
-    np.savez(tmp, **arrays)
-    os.replace(tmp, path)
+    with atomic_path(path) as tmp:
+        np.savez(tmp, **arrays)
 
 
 def load_assets(objects_run_dir: Path) -> list[ObjectAsset]:

@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import os
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -26,6 +25,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from common.files import write_bytes_atomic
 from datagen import coco
 from datagen.config import DatagenConfig
 from datagen.errors import DatasetError
@@ -75,9 +75,7 @@ def _write_png_atomic(path: Path, image: np.ndarray) -> None:
     ok, buf = cv2.imencode(".png", image)
     if not ok:
         raise DatasetError(f"PNG encoding failed for {path}")
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_bytes(buf.tobytes())
-    os.replace(tmp, path)
+    write_bytes_atomic(path, buf.tobytes())
 
 
 def encode_depth(depth_m: np.ndarray, depth_scale_m: float) -> np.ndarray:

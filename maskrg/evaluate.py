@@ -21,7 +21,6 @@ from __future__ import annotations
 import json
 import logging
 import math
-import os
 from collections import defaultdict
 from collections.abc import Callable, Hashable, Sequence
 from dataclasses import asdict, dataclass
@@ -34,6 +33,7 @@ import torch
 from matplotlib.patches import Patch
 from pycocotools import mask as mask_utils
 
+from common.files import write_text_atomic
 from maskrg import cocoeval
 from maskrg.checkpoint import load_model
 from maskrg.config import MaskRGEvalConfig
@@ -678,13 +678,6 @@ def build_report(m: dict, overlays: dict[str, list[dict]]) -> str:
 # ---------------------------------------------------------------------------------- writing
 
 
-def write_atomic(path: Path, text: str) -> None:
-    """Temp name then rename: a reader never sees half a file, a kill leaves the old one."""
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(text, "utf-8")
-    os.replace(tmp, path)
-
-
 def _checkpoint_meta(meta: dict | None) -> dict | None:
     if meta is None:
         return None
@@ -751,15 +744,15 @@ def evaluate_predictions(
     metrics, stats, evals = compute_metrics(
         dataset, results, cfg, log, inference, checkpoint, checkpoint_meta
     )
-    write_atomic(out_dir / "predictions.json", json.dumps(results))
+    write_text_atomic(out_dir / "predictions.json", json.dumps(results))
     ref = REFERENCE_BACKEND
     plot_pr_curves(stats["segm"][ref], stats["bbox"][ref], out_dir / "pr_curve.png")
     plot_recall_by_type(
         metrics["recall"]["by_type"], cfg.recall_ious, out_dir / "recall_by_type.png"
     )
     overlays = draw_overlays(dataset, evals, results, metrics["per_image"], cfg, out_dir)
-    write_atomic(out_dir / "metrics.json", json.dumps(metrics, indent=2))
-    write_atomic(out_dir / "report.md", build_report(metrics, overlays))
+    write_text_atomic(out_dir / "metrics.json", json.dumps(metrics, indent=2))
+    write_text_atomic(out_dir / "report.md", build_report(metrics, overlays))
     log.info(
         "%s %s: segm AP %.3f, bbox AP %.3f, recall@%s %s -> %s",
         dataset.name,

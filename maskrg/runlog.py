@@ -4,8 +4,9 @@ log back to a checkpoint's iteration when a run resumes (the lines after it are 
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
+
+from common.files import write_text_atomic
 
 
 def append_jsonl(path: Path, record: dict) -> None:
@@ -26,6 +27,4 @@ def cut_jsonl(path: Path, iteration: int, key: str = "iteration") -> None:
     if not path.is_file():
         return
     kept = [r for r in read_jsonl(path) if r[key] <= iteration]
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text("".join(json.dumps(r) + "\n" for r in kept), "utf-8")
-    os.replace(tmp, path)
+    write_text_atomic(path, "".join(json.dumps(r) + "\n" for r in kept))

@@ -15,12 +15,12 @@ import importlib.metadata
 import importlib.util
 import json
 import os
-import tempfile
 from collections.abc import Iterable, Iterator, Mapping
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
+from common.files import file_sha256, write_bytes_atomic
 from pipelines.errors import StageError
 
 DIST_NAME = "push-to-see"
@@ -100,10 +100,6 @@ def module_file(module: str) -> Path:
     return Path(spec.origin)
 
 
-def file_hash(path: Path) -> str:
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
-
-
 @functools.cache
 def code_version(name: str) -> dict[str, str]:
     """{"version": distribution version, "source_sha256": hash of the source}. `name` is a
@@ -115,28 +111,11 @@ def code_version(name: str) -> dict[str, str]:
     except importlib.metadata.PackageNotFoundError:
         version = "unknown"
     if "." in name:
-        return {"version": version, "source_sha256": file_hash(module_file(name))}
+        return {"version": version, "source_sha256": file_sha256(module_file(name))}
     return {"version": version, "source_sha256": source_hash(package_dir(name))}
 
 
 # --------------------------------------------------------------------------- atomic files
-
-
-def write_bytes_atomic(path: Path, data: bytes) -> None:
-    """Write to a temporary name in the same folder, fsync, then rename over `path`: readers see
-    the old file or the new one, never a torn one, even after kill -9."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def write_json_atomic(path: Path, obj: Any, indent: int | None = 2) -> None:

@@ -27,8 +27,9 @@ def heap_files(cfg: Any) -> list[Path]:
 def heap_input_hashes(config: Any) -> dict[str, str]:
     """Fingerprint inputs: the content of every heap evaluated (a regenerated heap reruns) and of
     every Q-network named as dqn:PATH (a retrained one reruns)."""
+    from common.files import file_sha256
     from pipelines.stages import STAGES
-    from pushdqn.benchmark import BenchmarkError, file_sha256, heap_object_set
+    from pushdqn.benchmark import BenchmarkError, heap_object_set
     from pushdqn.heaps import HeapError
 
     cfg = config.pushdqn_eval
@@ -94,7 +95,7 @@ def run_benchmark(
     log: logging.Logger,
     progress=lambda done, total: None,
 ) -> dict:
-    from pipelines.cache import file_hash
+    from common.files import file_sha256
     from pipelines.config import to_plain
     from pushdqn.benchmark import BenchmarkError, EnvFactory, evaluate, policy_spec
 
@@ -121,8 +122,8 @@ def run_benchmark(
         "pushdqn_eval": {k: v for k, v in to_plain(cfg).items() if k not in speed_only},
         "datagen": {k: v for k, v in to_plain(config.datagen).items() if k != "workers"},
         "camera_px": config.pushdqn.camera_px,
-        "scorer_sha256": file_hash(Path(scorer_checkpoint)),
-        "policies": {p.slug: file_hash(p.checkpoint) if p.checkpoint else None for p in policies},
+        "scorer_sha256": file_sha256(Path(scorer_checkpoint)),
+        "policies": {p.slug: file_sha256(p.checkpoint) if p.checkpoint else None for p in policies},
         "heaps": heap_input_hashes(config),
     }
     return evaluate(cfg, policies, factory, out_dir, config.seed, log, progress, identity)

@@ -29,7 +29,7 @@ def _objects_inputs(config: Any) -> dict[str, Any]:
 TRAIN_MASKRG_MODULES = tuple(
     f"maskrg.{m}"
     for m in ("checkpoint", "cocoeval", "data", "inference", "model", "runlog", "train")
-)
+) + ("common.files",)
 
 # What Push-DQN training computes with: the environment, the network, replay and the loop, the
 # frozen scorer's inference path, and all of datagen (the heaps and their physics). Left out on
@@ -57,7 +57,7 @@ TRAIN_PUSHDQN_MODULES = (
         f"maskrg.{m}"
         for m in ("checkpoint", "config", "data", "inference", "model", "runlog", "scorer")
     )
-    + ("datagen",)
+    + ("datagen", "common.files")
 )
 
 # The evaluation runs training's environment and scorer, the benchmark and its report.
@@ -97,7 +97,7 @@ STAGES = StageRegistry(
             description="build or import an object set and convex-decompose it (coacd)",
             config_keys=("objects",),
             unfingerprinted=("objects.workers",),
-            code_packages=("datagen",),
+            code_packages=("datagen", "common"),
             packages=GEOMETRY_PACKAGES,
             entry="datagen.stage:run_objects",
             inputs=_objects_inputs,
@@ -108,7 +108,7 @@ STAGES = StageRegistry(
             upstream=("objects",),
             config_keys=("seed", "datagen"),
             unfingerprinted=("datagen.workers",),
-            code_packages=("datagen",),
+            code_packages=("datagen", "common"),
             packages=SIMULATION_PACKAGES,
             entry="datagen.stage:run_datagen",
             upstream_config=_objects_of_datagen,
@@ -138,7 +138,7 @@ STAGES = StageRegistry(
             upstream=("train-maskrg", "datagen"),
             config_keys=("maskrg_eval",),
             unfingerprinted=("maskrg_eval.threads",),
-            code_packages=("maskrg",),
+            code_packages=("maskrg", "common"),
             packages=EVALUATION_PACKAGES,
             entry="maskrg.stage:run_eval",
         ),

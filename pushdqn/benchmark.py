@@ -19,7 +19,6 @@ seed for every policy, so the stochastic baselines face the same heap order.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import logging
 import multiprocessing
@@ -32,6 +31,7 @@ from typing import Any
 
 import numpy as np
 
+from common.files import atomic_path, file_sha256, write_text_atomic
 from pushdqn.actions import Policy, Push
 from pushdqn.config import CONDITIONS
 from pushdqn.eval_config import PushDQNEvalConfig, parse_cell
@@ -87,14 +87,6 @@ def policy_spec(spec: str, dqn_checkpoint: Path | None = None) -> PolicySpec:
         return PolicySpec(spec, slug, f"Push-DQN ({path.parent.parent.name})", path)
     names = ", ".join([*BASELINES, "dqn", "dqn:CHECKPOINT"])
     raise BenchmarkError(f"unknown policy {spec!r}: use one of {names}")
-
-
-def file_sha256(path: Path) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
 
 
 def check_q_checkpoint(path: Path, spec: str) -> None:
@@ -377,16 +369,14 @@ def save_strip(path: Path, snaps: list) -> None:
     for snap in snaps:
         rgb = (overlay(snap) * 255).astype(np.uint8)
         images.append(cv2.resize(rgb, (STRIP_SIDE_PX, STRIP_SIDE_PX), interpolation=cv2.INTER_AREA))
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.npz")
-    np.savez_compressed(
-        tmp,
-        images=np.stack(images),
-        pushes=np.array([s.step for s in snaps]),
-        scores=np.array([float(s.score.score) for s in snaps]),
-        false_negatives=np.array([int(s.score.n_false_neg) for s in snaps]),
-    )
-    os.replace(tmp, path)
+    with atomic_path(path) as tmp:
+        np.savez_compressed(
+            tmp,
+            images=np.stack(images),
+            pushes=np.array([s.step for s in snaps]),
+            scores=np.array([float(s.score.score) for s in snaps]),
+            false_negatives=np.array([int(s.score.n_false_neg) for s in snaps]),
+        )
 
 
 def execute(job: Job, env, policy: Policy, out_dir: Path, max_pushes: int) -> dict:
@@ -431,10 +421,7 @@ def execute(job: Job, env, policy: Policy, out_dir: Path, max_pushes: int) -> di
 
 
 def _write_json(path: Path, obj: Any) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(json.dumps(obj) + "\n", "utf-8")
-    os.replace(tmp, path)
+    write_text_atomic(path, json.dumps(obj) + "\n")
 
 
 def read_record(path: Path) -> dict | None:
@@ -622,10 +609,7 @@ def evaluate(
     )
     run_jobs(jobs, make_env, out_dir, cfg, log, progress)
     records = collect(jobs, copies, out_dir)
-    text = "".join(json.dumps(r) + "\n" for r in records)
-    tmp = out_dir / f".episodes.jsonl.{os.getpid()}.tmp"
-    tmp.write_text(text, "utf-8")
-    os.replace(tmp, out_dir / "episodes.jsonl")
+    write_text_atomic(out_dir / "episodes.jsonl", "".join(json.dumps(r) + "\n" for r in records))
     summary = metrics.summarize(records)
     _write_json(out_dir / "summary.json", summary)
     report.write_table(summary, out_dir)

@@ -16,12 +16,12 @@ libraries build it today.
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 
 import mujoco
 import numpy as np
 
+from common.files import write_text_atomic
 from datagen.scene import CompiledScene, pose_of
 
 FORMAT = "push-to-see-heap/1"
@@ -56,11 +56,7 @@ def heap_document(scene: CompiledScene, data: mujoco.MjData, active: list[int], 
 
 
 def save_heap(path: Path, document: dict) -> None:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(json.dumps(document, indent=1) + "\n", "utf-8")
-    os.replace(tmp, path)
+    write_text_atomic(Path(path), json.dumps(document, indent=1) + "\n")
 
 
 def load_heap(path: Path, scene: CompiledScene) -> list[tuple[int, np.ndarray, np.ndarray]]:

@@ -17,12 +17,13 @@ not stored: the trainer recomputes each replayed transition's label with the cur
 
 from __future__ import annotations
 
-import os
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
+
+from common.files import atomic_path
 
 HEIGHT_UNIT_M = 1e-4  # heights are stored as uint16 tenths of a millimetre (max 6.5 m)
 
@@ -53,11 +54,11 @@ class StateStore:
         return self.root / f"{state_id:08d}.npz"
 
     def save(self, state_id: int, colour: np.ndarray, height_m: np.ndarray) -> None:
-        path = self.path(state_id)
-        tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.npz")
         height = np.clip(np.round(height_m / HEIGHT_UNIT_M), 0, np.iinfo(np.uint16).max)
-        np.savez_compressed(tmp, colour=colour.astype(np.uint8), height=height.astype(np.uint16))
-        os.replace(tmp, path)
+        with atomic_path(self.path(state_id)) as tmp:
+            np.savez_compressed(
+                tmp, colour=colour.astype(np.uint8), height=height.astype(np.uint16)
+            )
 
     def load(self, state_id: int) -> tuple[np.ndarray, np.ndarray]:
         with np.load(self.path(state_id)) as f:

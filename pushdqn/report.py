@@ -2,14 +2,13 @@
 curves of Figs. 5 and 6, and the qualitative strip of Fig. 4.
 
 Everything takes the dict of `pushdqn.metrics.summarize`, so a report can be redrawn from a saved
-summary without rerunning any episode. Files are written atomically (temp name in the same
-folder, then os.replace) so an interrupted run never leaves a half-written table or figure.
+summary without rerunning any episode. Files are written atomically (`common.files`) so an
+interrupted run never leaves a half-written table or figure.
 """
 
 from __future__ import annotations
 
 import json
-import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -20,6 +19,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.ticker import MaxNLocator  # noqa: E402
 
+from common.files import atomic_path, write_text_atomic  # noqa: E402
 from pushdqn.config import CONDITIONS  # noqa: E402
 from pushdqn.eval_config import parse_cell  # noqa: E402
 
@@ -142,32 +142,21 @@ def _sweep_lines(by_policy: dict) -> list[str]:
     return lines
 
 
-def _write_text_atomic(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        tmp.write_text(text, "utf-8")
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
-
-
 def write_table(summary: dict, out_dir: Path) -> None:
     """table1.md (render_table_md) and table1.json ({"ours": rows per cell, "paper": ...})."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    _write_text_atomic(out_dir / "table1.md", render_table_md(summary))
+    write_text_atomic(out_dir / "table1.md", render_table_md(summary))
     payload = {"ours": table_rows(summary), "paper": PAPER_TABLE1}
-    _write_text_atomic(out_dir / "table1.json", json.dumps(payload, indent=2) + "\n")
+    write_text_atomic(out_dir / "table1.json", json.dumps(payload, indent=2) + "\n")
 
 
 def _save_figure(fig, path: Path) -> None:
-    """savefig to a temp name with the target's suffix (matplotlib picks the format from it),
-    then os.replace; closes the figure so long report runs do not pile up open figures."""
-    path = Path(path)
-    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp{path.suffix}")
+    """savefig atomically (matplotlib picks the format from the suffix); closes the figure so long
+    report runs do not pile up open figures."""
     try:
-        fig.savefig(tmp, dpi=110, bbox_inches="tight")
-        os.replace(tmp, path)
+        with atomic_path(Path(path)) as tmp:
+            fig.savefig(tmp, dpi=110, bbox_inches="tight")
     finally:
         plt.close(fig)
         tmp.unlink(missing_ok=True)

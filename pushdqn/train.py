@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import copy
 import logging
-import os
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
@@ -28,6 +27,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from common.files import atomic_path
 from maskrg.model import autocast, resolve_device, resolve_precision, set_threads
 from maskrg.runlog import append_jsonl, cut_jsonl, read_jsonl
 from pushdqn.actions import Push
@@ -132,10 +132,8 @@ def make_optimizer(net: PushQNet, cfg: PushDQNConfig) -> torch.optim.Optimizer:
 
 
 def _save(path: Path, state: dict) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    torch.save(state, tmp)
-    os.replace(tmp, path)
+    with atomic_path(path) as tmp:
+        torch.save(state, tmp)
 
 
 def train(

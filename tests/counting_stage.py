@@ -39,7 +39,7 @@ def write_items(ctx: runner.StageContext, delay_s: float = 0.0) -> None:
     items_dir = ctx.run_dir / ITEMS_DIR
     items_dir.mkdir(parents=True, exist_ok=True)
     # A kill -9 between mkstemp and rename leaves a temporary file; it is no item.
-    for stale in items_dir.glob(".*.tmp"):
+    for stale in items_dir.glob(".*.tmp*"):
         stale.unlink()
     for i in range(N_ITEMS):
         path = item_path(ctx.run_dir, i)
