@@ -218,12 +218,12 @@ def describe(planned: PlannedStage) -> str:
     return text
 
 
-def _flatten(tree: Any, prefix: str = "") -> dict[str, Any]:
-    if not isinstance(tree, dict):
-        return {prefix: tree}
+def _flatten(tree: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    """{"datagen": {"scenes": 20}} -> {"datagen.scenes": 20}"""
     flat: dict[str, Any] = {}
     for key, value in tree.items():
-        flat.update(_flatten(value, f"{prefix}{key}." if isinstance(value, dict) else prefix + key))
+        name = f"{prefix}{key}"
+        flat.update(_flatten(value, f"{name}.") if isinstance(value, dict) else {name: value})
     return flat
 
 
