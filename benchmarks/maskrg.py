@@ -31,11 +31,12 @@ from dataclasses import replace
 
 import torch
 
+from common.torch_runtime import autocast
 from maskrg.checkpoint import load_model
 from maskrg.config import MaskRGConfig, ModelConfig
 from maskrg.data import Augment, DepthCocoDataset, EpochBatches, Preprocessing, collate
 from maskrg.inference import prepare_for_inference, timed_predict
-from maskrg.model import autocast, build_model, set_score_threshold
+from maskrg.model import build_model, set_score_threshold
 from maskrg.scorer import set_test_proposals
 from pipelines.cache import write_json_atomic
 

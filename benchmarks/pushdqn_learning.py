@@ -19,7 +19,7 @@ sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__)
 import argparse  # noqa: E402
 import json  # noqa: E402
 
-from maskrg.runlog import read_jsonl  # noqa: E402
+from common.runlog import read_jsonl  # noqa: E402
 from pipelines.cache import write_json_atomic  # noqa: E402
 from pushdqn.learning import (  # noqa: E402
     learning_summary,

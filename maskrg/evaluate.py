@@ -34,12 +34,13 @@ from matplotlib.patches import Patch
 from pycocotools import mask as mask_utils
 
 from common.files import write_text_atomic
+from common.torch_runtime import resolve_device, resolve_precision, set_threads
 from maskrg import cocoeval
 from maskrg.checkpoint import load_model
 from maskrg.config import MaskRGEvalConfig
 from maskrg.data import DepthCocoDataset
 from maskrg.inference import coco_results, prepare_for_inference, timed_predict
-from maskrg.model import resolve_device, resolve_precision, set_score_threshold, set_threads
+from maskrg.model import set_score_threshold
 from maskrg.overlay import FALSE_POSITIVE_SCORE, MATCH_COLOURS, overlay_rgb
 from maskrg.plots import save_figure
 

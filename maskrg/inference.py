@@ -9,7 +9,7 @@ import numpy as np
 import torch
 from pycocotools import mask as mask_utils
 
-from maskrg.model import autocast
+from common.torch_runtime import autocast
 
 MASK_PROBABILITY_THRESHOLD = 0.5  # a pixel belongs to a detection when its mask probability > 0.5
 

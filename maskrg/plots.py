@@ -11,7 +11,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from common.files import atomic_path  # noqa: E402
-from maskrg.runlog import read_jsonl  # noqa: E402
+from common.runlog import read_jsonl  # noqa: E402
 
 
 def save_figure(fig, path: Path) -> None:

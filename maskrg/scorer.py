@@ -17,9 +17,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from common.torch_runtime import resolve_device, resolve_precision
 from maskrg.checkpoint import load_model
 from maskrg.inference import Prediction, prepare_for_inference, timed_predict
-from maskrg.model import resolve_device, resolve_precision, set_score_threshold
+from maskrg.model import set_score_threshold
 
 FALSE_NEGATIVE_PENALTY = 0.02  # Eq. 1
 

@@ -25,15 +25,16 @@ from pathlib import Path
 
 import torch
 
+from common.runlog import append_jsonl, cut_jsonl
+from common.torch_runtime import autocast, resolve_device, resolve_precision, set_threads
 from maskrg import cocoeval
 from maskrg.checkpoint import load_checkpoint, model_meta, save_checkpoint
 from maskrg.config import MaskRGConfig
 from maskrg.data import Augment, DepthCocoDataset, EpochBatches, Preprocessing, collate
 from maskrg.errors import TrainingError
 from maskrg.inference import coco_results, predict
-from maskrg.model import autocast, build_model, resolve_device, resolve_precision, set_threads
+from maskrg.model import build_model
 from maskrg.plots import plot_training_curves
-from maskrg.runlog import append_jsonl, cut_jsonl
 
 CHECKPOINT_DIR = "checkpoints"
 TRAIN_LOG = "train_log.jsonl"

@@ -28,8 +28,8 @@ def _objects_inputs(config: Any) -> dict[str, Any]:
 # also holds the evaluation's entry point).
 TRAIN_MASKRG_MODULES = tuple(
     f"maskrg.{m}"
-    for m in ("checkpoint", "cocoeval", "data", "inference", "model", "runlog", "train")
-) + ("common.files",)
+    for m in ("checkpoint", "cocoeval", "data", "inference", "model", "train")
+) + ("common.files", "common.runlog", "common.torch_runtime")
 
 # What Push-DQN training computes with: the environment, the network, replay and the loop, the
 # frozen scorer's inference path, and all of datagen (the heaps and their physics). Left out on
@@ -55,9 +55,9 @@ TRAIN_PUSHDQN_MODULES = (
     )
     + tuple(
         f"maskrg.{m}"
-        for m in ("checkpoint", "config", "data", "inference", "model", "runlog", "scorer")
+        for m in ("checkpoint", "config", "data", "inference", "model", "scorer")
     )
-    + ("datagen", "common.files")
+    + ("datagen", "common.files", "common.runlog", "common.torch_runtime")
 )
 
 # The evaluation runs training's environment and scorer, the benchmark and its report.

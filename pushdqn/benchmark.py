@@ -112,7 +112,7 @@ class QPolicy:
     def __init__(self, checkpoint: Path, device: str = "auto", name: str = "dqn") -> None:
         import torch
 
-        from maskrg.model import resolve_device, resolve_precision
+        from common.torch_runtime import resolve_device, resolve_precision
         from pushdqn.policy import PushQNet
 
         self.name = name
@@ -129,7 +129,7 @@ class QPolicy:
     def act(self, observation: Mapping[str, np.ndarray], rng: np.random.Generator) -> Push:
         import torch
 
-        from maskrg.model import autocast
+        from common.torch_runtime import autocast
         from pushdqn.train import greedy_push
 
         colour = torch.from_numpy(np.ascontiguousarray(observation["colour"]))[None]

@@ -28,8 +28,8 @@ import torch
 import torch.nn.functional as F
 
 from common.files import atomic_path
-from maskrg.model import autocast, resolve_device, resolve_precision, set_threads
-from maskrg.runlog import append_jsonl, cut_jsonl, read_jsonl
+from common.runlog import append_jsonl, cut_jsonl, read_jsonl
+from common.torch_runtime import autocast, resolve_device, resolve_precision, set_threads
 from pushdqn.actions import Push
 from pushdqn.baselines import RandomPush
 from pushdqn.config import PushDQNConfig

@@ -7,14 +7,9 @@ from dataclasses import replace
 import pytest
 import torch
 
+from common.torch_runtime import autocast, resolve_precision
 from maskrg.config import ModelConfig
-from maskrg.model import (
-    autocast,
-    build_backbone,
-    build_model,
-    resolve_precision,
-    set_score_threshold,
-)
+from maskrg.model import build_backbone, build_model, set_score_threshold
 
 SMALL = ModelConfig(
     rpn_pre_nms_top_n_test=50,

@@ -1,0 +1,45 @@
+"""Where and how torch computes: the device, the precision (bf16 autocast where the hardware runs
+it natively), the autocast context and the thread count. Shared by Mask-RG and Push-DQN, whose
+training and inference loops pick their device and precision the same way."""
+
+from __future__ import annotations
+
+import contextlib
+import os
+from collections.abc import Iterator
+
+import torch
+
+
+def resolve_device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    device = torch.device(name)
+    if device.type == "cuda" and not torch.cuda.is_available():
+        raise ValueError(
+            f"device '{name}' asked for, but no CUDA device is available; use cpu or auto"
+        )
+    return device
+
+
+def resolve_precision(precision: str, device: torch.device) -> str:
+    """'bf16' or 'fp32'. auto picks bf16 where the hardware runs it natively: on CPU bf16
+    autocast (AMX / AVX-512-BF16) was ~2.5x faster for Mask R-CNN training on our machines."""
+    if precision in ("bf16", "fp32"):
+        return precision
+    if device.type == "cuda":
+        return "bf16" if torch.cuda.is_bf16_supported() else "fp32"
+    return "bf16" if torch.ops.mkldnn._is_mkldnn_bf16_supported() else "fp32"
+
+
+@contextlib.contextmanager
+def autocast(device: torch.device, precision: str) -> Iterator[None]:
+    if precision == "bf16":
+        with torch.autocast(device_type=device.type, dtype=torch.bfloat16):
+            yield
+    else:
+        yield
+
+
+def set_threads(threads: int) -> None:
+    torch.set_num_threads(threads or os.cpu_count() or 1)
