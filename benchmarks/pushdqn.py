@@ -36,7 +36,7 @@ import tempfile  # noqa: E402
 import time  # noqa: E402
 from collections import defaultdict  # noqa: E402
 
-import pipelines  # noqa: E402, F401  (triton before GL)
+from common.gl_and_torch import import_triton_before_gl  # noqa: E402
 from pipelines import config as config_mod  # noqa: E402
 from pipelines import runner  # noqa: E402
 from pipelines.cache import write_json_atomic  # noqa: E402
@@ -79,6 +79,7 @@ class Timers:
 
 
 def main() -> None:
+    import_triton_before_gl()  # renders and runs torch in one process
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--checkpoint", type=Path, required=True, help="Mask-RG checkpoint")
     parser.add_argument("--preset", default="cpu")
@@ -104,7 +105,7 @@ def main() -> None:
     timers.wrap(train.Learner, "q_map", "q_map")
     timers.wrap(train.Learner, "label", "label")
     timers.wrap(train.Learner, "update", "update")
-    timers.wrap(train, "_save", "checkpoint")
+    timers.wrap(train, "save_checkpoint", "checkpoint")
     for attribute in ("add_state", "add", "sample", "update_priorities", "collect_garbage"):
         timers.wrap(replay.PrioritizedReplay, attribute, "replay")
     timers.wrap(replay.StateStore, "load", "replay")

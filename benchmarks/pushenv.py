@@ -23,7 +23,7 @@ import statistics  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-import pipelines  # noqa: E402, F401  (triton before GL)
+from common.gl_and_torch import import_triton_before_gl  # noqa: E402
 from datagen.objects import load_assets  # noqa: E402
 from maskrg.scorer import Scorer  # noqa: E402
 from pipelines import config as config_mod  # noqa: E402
@@ -44,6 +44,7 @@ def _summary(values: list[float]) -> dict:
 
 
 def main() -> None:
+    import_triton_before_gl()  # renders and runs torch in one process
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--checkpoint", type=Path, required=True)
     parser.add_argument("--heaps", type=Path, default=Path("data/benchmark/task1"))

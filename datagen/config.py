@@ -6,19 +6,46 @@ Defaults are the paper's setup; the `cpu` and `smoke` presets override some of t
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from collections.abc import Mapping
+from dataclasses import dataclass, field, fields
+from typing import TypeVar
+
+T = TypeVar("T")
 
 
 def _help(default, text: str):
     return field(default=default, metadata={"help": text})
 
 
+def _require_within(cfg, name: str, low: float, high: float) -> None:
+    """Raise a ValueError naming the field when cfg.<name> is outside [low, high]."""
+    value = getattr(cfg, name)
+    if not low <= value <= high:
+        raise ValueError(f"{name} must be in [{low}, {high}], got {value}")
+
+
+def params_from_config(cls: type[T], cfg, renamed: Mapping[str, str]) -> T:
+    """The dataclass `cls` (a stage's parameter record) filled from a config section: each field
+    from the config field of the same name, or of the name `renamed` maps it to."""
+    return cls(**{f.name: getattr(cfg, renamed.get(f.name, f.name)) for f in fields(cls)})
+
+
 @dataclass(frozen=True)
 class ObjectsConfig:
     """Which object set to decompose, and how (coacd)."""
 
-    set: str = _help(
-        "parts", "object set: a built-in one (parts, blocks) or one imported into objects_root"
+    # Not a user setting: one object-set key per consumer, so none is silently overwritten.
+    set: str = field(
+        default="parts",
+        metadata={
+            "help": "the object set this run decomposes",
+            "chosen_by": (
+                "each consumer names its object set: datagen.objects (the dataset's) and "
+                "pushdqn.objects (Push-DQN's training heaps); the benchmark heaps name theirs. "
+                "`pipelines run objects` decomposes datagen.objects' set, e.g. "
+                "`pipelines run objects --set datagen.objects=blocks`"
+            ),
+        },
     )
     objects_root: str = _help(
         "data/objects", "folder holding imported object sets (one sub-folder each)"
@@ -34,12 +61,10 @@ class ObjectsConfig:
     workers: int = _help(0, "parallel decomposition processes (0: one per CPU core)")
 
     def __post_init__(self) -> None:
-        if not 0.01 <= self.coacd_threshold <= 1.0:
-            raise ValueError(f"coacd_threshold must be in [0.01, 1], got {self.coacd_threshold}")
+        _require_within(self, "coacd_threshold", 0.01, 1)
         if self.max_convex_hulls == 0 or self.max_convex_hulls < -1:
             raise ValueError(f"max_convex_hulls must be -1 or >= 1, got {self.max_convex_hulls}")
-        if not 4 <= self.max_hull_vertices <= 256:
-            raise ValueError(f"max_hull_vertices must be in [4, 256], got {self.max_hull_vertices}")
+        _require_within(self, "max_hull_vertices", 4, 256)
         if self.workers < 0:
             raise ValueError(f"workers must be >= 0 (0: all cores), got {self.workers}")
 
@@ -86,8 +111,7 @@ class DatagenConfig:
     def __post_init__(self) -> None:
         if self.scenes < 1:
             raise ValueError(f"scenes must be >= 1, got {self.scenes}")
-        if not 16 <= self.image_size <= 4096:
-            raise ValueError(f"image_size must be in [16, 4096], got {self.image_size}")
+        _require_within(self, "image_size", 16, 4096)
         if not 1 <= self.min_objects <= self.max_objects:
             raise ValueError(
                 f"need 1 <= min_objects <= max_objects, got {self.min_objects} and {self.max_objects}"
@@ -104,9 +128,7 @@ class DatagenConfig:
             )
         if not 0 < self.drop_region_m <= self.workspace_size_m:
             raise ValueError("drop_region_m must be in (0, workspace_size_m]")
-        if not 1e-5 <= self.depth_scale_m <= 1e-2:
-            raise ValueError(f"depth_scale_m must be in [1e-5, 1e-2], got {self.depth_scale_m}")
-        if not 1.0 <= self.camera_fov_deg <= 120.0:
-            raise ValueError(f"camera_fov_deg must be in [1, 120], got {self.camera_fov_deg}")
+        _require_within(self, "depth_scale_m", 1e-5, 1e-2)
+        _require_within(self, "camera_fov_deg", 1, 120)
         if self.timestep_s <= 0 or self.timestep_s > 0.02:
             raise ValueError(f"timestep_s must be in (0, 0.02], got {self.timestep_s}")

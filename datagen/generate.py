@@ -1,8 +1,8 @@
-"""One worker's loop: populate -> settle -> render -> annotate -> write, one shard at a time.
+"""One worker's loop: simulate -> render -> annotate -> write, one shard at a time.
 
-Scene i's randomness comes only from SeedSequence([seed, i, attempt]) and the model is compiled
-identically in every worker, so the dataset does not depend on the number of workers, the order
-in which shards run, or a resume.
+The simulation is datagen.sim's HeapSim (shared with the push environment): scene i is heap i of
+the run's seed, so the dataset does not depend on the number of workers, the order in which
+shards run, or a resume.
 """
 
 from __future__ import annotations
@@ -15,21 +15,19 @@ import cv2
 import mujoco
 import numpy as np
 
-from datagen import coco, physics, writer
+from datagen import coco, writer
 from datagen.config import DatagenConfig
-from datagen.errors import SimulationError
 from datagen.objects import ObjectAsset, load_assets
-from datagen.render import Frame, SceneRenderer
-from datagen.scene import CameraSpec, CompiledScene, compile_scene, pose_of
+from datagen.poses import resolve_poses
+from datagen.render import Frame
+from datagen.scene import CompiledScene
+from datagen.sim import HeapSim
 
-
-def scene_rng(seed: int, index: int, attempt: int) -> np.random.Generator:
-    """The generator of scene `index`'s attempt `attempt`: a function of these three alone."""
-    return np.random.default_rng(np.random.SeedSequence([seed, index, attempt]))
-
-
-def camera_of(cfg: DatagenConfig) -> CameraSpec:
-    return CameraSpec(cfg.camera_height_m, cfg.camera_fov_deg, cfg.image_size, cfg.image_size)
+# How to fix a scene file that does not fit the worker's objects (datagen.poses.resolve_poses).
+RERENDER_REMEDY = (
+    "re-render with the objects run the dataset was made from (dataset.json: "
+    "object_set.objects_run)"
+)
 
 
 @dataclass
@@ -94,100 +92,50 @@ def silhouette_area(scene: CompiledScene, data: mujoco.MjData, index: int) -> fl
     return float(np.count_nonzero(mask)) / (ss * ss)
 
 
-class HeapWorker:
-    """Everything one process needs to make scenes: the compiled model, its data, a renderer."""
+class HeapWorker(HeapSim):
+    """One process's dataset maker: a HeapSim that describes, writes and times its scenes."""
 
-    def __init__(
-        self,
-        assets: list[ObjectAsset],
-        cfg: DatagenConfig,
-        seed: int,
-        pusher: bool = False,
-    ):
-        self.cfg = cfg
+    def __init__(self, assets: list[ObjectAsset], cfg: DatagenConfig, seed: int) -> None:
+        super().__init__(assets, cfg)
         self.seed = seed
-        self.scene = compile_scene(
-            assets,
-            camera_of(cfg),
-            cfg.workspace_size_m,
-            cfg.timestep_s,
-            pusher=pusher,
-        )
-        self.data = mujoco.MjData(self.scene.model)
-        self.renderer = SceneRenderer(self.scene)
-        self.params = physics.SettleParams.from_config(cfg)
         self.times = PhaseTimes()
 
     @classmethod
     def from_objects_run(cls, objects_dir: Path, cfg: DatagenConfig, seed: int) -> HeapWorker:
         return cls(load_assets(objects_dir), cfg, seed)
 
-    def close(self) -> None:
-        self.renderer.close()
-
-    def simulate(self, index: int) -> tuple[physics.HeapResult, list[dict], int]:
-        """Simulate scene `index` until an attempt passes the stability checks.
-        Returns (result, rejected attempts, attempt number used)."""
-        rejected: list[dict] = []
-        for attempt in range(self.cfg.max_scene_attempts):
-            rng = scene_rng(self.seed, index, attempt)
-            n = int(rng.integers(self.cfg.min_objects, self.cfg.max_objects + 1))
-            chosen = physics.choose_instances(self.scene, n, rng)
-            t0 = time.perf_counter()
-            result = physics.drop_and_settle(self.scene, self.data, chosen, self.params, rng)
-            self.times.physics += time.perf_counter() - t0
-            self.times.steps += result.steps
-            if result.ok:
-                self.times.penetrations_m.append(result.max_penetration_m)
-                return result, rejected, attempt
-            self.times.rejected += 1
-            rejected.append({"attempt": attempt, "reason": result.reason})
-        reasons = ", ".join(r["reason"] for r in rejected)
-        raise SimulationError(
-            f"scene {index}: all {self.cfg.max_scene_attempts} attempts failed the stability checks "
-            f"({reasons}). Lower datagen.max_objects, enlarge datagen.workspace_size_m relative to "
-            "datagen.drop_region_m, raise datagen.final_settle_max_steps, or raise "
-            "datagen.max_scene_attempts."
-        )
-
     def make_scene(self, index: int) -> tuple[writer.SceneRecord, Frame]:
         """Simulate, render and describe scene `index` (nothing written yet)."""
-        result, rejected, attempt = self.simulate(index)
         t0 = time.perf_counter()
-        frame = self.renderer.capture(self.data, rgb=self.cfg.write_rgb)
+        heap = self.random_heap(self.seed, index)
+        self.times.physics += time.perf_counter() - t0
+        self.times.steps += heap.steps
+        self.times.rejected += len(heap.rejected)
+        self.times.penetrations_m.append(heap.result.max_penetration_m)
+        t0 = time.perf_counter()
+        frame = self.capture(rgb=self.cfg.write_rgb)  # labels: drop order, 1..n
         self.times.render += time.perf_counter() - t0
         objects = []
-        for k, inst_index in enumerate(result.instances):
-            inst = self.scene.instances[inst_index]
-            asset = self.scene.assets[inst.asset_index]
-            pos, quat = pose_of(self.scene, self.data, inst_index)
+        for k, (inst_index, pose) in enumerate(zip(self.active, self.poses(), strict=True)):
+            # The scene file's key order (name before body) predates the shared pose entry:
+            # keep it, so that datasets stay byte-identical.
             objects.append(
                 {
                     "instance_id": k + 1,
-                    "name": asset.name,
-                    "body": f"{asset.name}_{inst.copy}",
-                    "asset_hash": asset.asset_hash,
-                    "position_m": [float(x) for x in pos],
-                    "quaternion_wxyz": [float(x) for x in quat],
+                    "name": pose["name"],
+                    **pose,
                     "unoccluded_pixels": round(
                         silhouette_area(self.scene, self.data, inst_index), 2
                     ),
                 }
             )
-        # Renderer labels are instance-table indices + 1; relabel to drop order (1..n).
-        relabel = np.zeros(len(self.scene.instances) + 1, np.int32)
-        for k, inst_index in enumerate(result.instances):
-            relabel[inst_index + 1] = k + 1
-        frame = Frame(
-            depth_m=frame.depth_m, instance_ids=relabel[frame.instance_ids], rgb=frame.rgb
-        )
         record = writer.SceneRecord(
             index=index,
-            seed=[self.seed, index, attempt],
+            seed=[self.seed, index, heap.attempt],
             objects=objects,
-            rejected_attempts=rejected,
-            physics_steps=result.steps,
-            max_penetration_m=result.max_penetration_m,
+            rejected_attempts=heap.rejected,
+            physics_steps=heap.result.steps,
+            max_penetration_m=heap.result.max_penetration_m,
         )
         return record, frame
 
@@ -211,31 +159,8 @@ class HeapWorker:
         return writer.write_shard(run_dir, shard, scenes, stats)
 
     def pose_scene(self, objects: list[dict]) -> Frame:
-        """Place the listed objects (scene-file entries: body, position_m, quaternion_wxyz) without
-        simulating and capture them, labelled by their instance_id. Re-renders a scene file."""
-        from datagen.scene import activate, park_all
-
-        park_all(self.scene, self.data)
-        by_body = {
-            f"{self.scene.assets[inst.asset_index].name}_{inst.copy}": i
-            for i, inst in enumerate(self.scene.instances)
-        }
-        relabel = np.zeros(len(self.scene.instances) + 1, np.int32)
-        for obj in objects:
-            if obj["body"] not in by_body:
-                raise SimulationError(
-                    f"scene object {obj['body']} is not in this object set; re-render with the "
-                    "objects run the dataset was made from (dataset.json: object_set.objects_run)"
-                )
-            index = by_body[obj["body"]]
-            activate(
-                self.scene,
-                self.data,
-                index,
-                np.array(obj["position_m"]),
-                np.array(obj["quaternion_wxyz"]),
-            )
-            relabel[index + 1] = obj["instance_id"]
-        mujoco.mj_forward(self.scene.model, self.data)
-        frame = self.renderer.capture(self.data, rgb=self.cfg.write_rgb)
-        return Frame(depth_m=frame.depth_m, instance_ids=relabel[frame.instance_ids], rgb=frame.rgb)
+        """Place the listed objects (scene-file entries: pose entries with an instance_id)
+        without simulating and capture them, labelled by their instance_id. Re-renders a scene
+        file."""
+        self.place(resolve_poses(self.scene, objects, "scene file", RERENDER_REMEDY))
+        return self.capture(rgb=self.cfg.write_rgb, ids=[o["instance_id"] for o in objects])

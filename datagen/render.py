@@ -9,7 +9,7 @@ import mujoco
 import numpy as np
 
 from datagen.errors import RenderError
-from datagen.gl import GL_PACKAGES
+from datagen.gl import GL_PACKAGES, mujoco_backend
 from datagen.scene import CompiledScene
 
 
@@ -32,6 +32,13 @@ class SceneRenderer:
             self._renderer = mujoco.Renderer(scene.model, height=cam.height, width=cam.width)
         except Exception as exc:  # the GL stack raises several types
             backend = os.environ.get("MUJOCO_GL", "?")
+            in_use = mujoco_backend()
+            if backend in GL_PACKAGES and in_use != backend:
+                raise RenderError(
+                    f"cannot create an OpenGL context ({exc}): mujoco was imported before "
+                    f"MUJOCO_GL={backend} was set and uses {in_use}. Import datagen before "
+                    "anything imports mujoco (datagen/gl.py), or set MUJOCO_GL yourself."
+                ) from exc
             raise RenderError(
                 f"cannot create an OpenGL context with MUJOCO_GL={backend} ({exc}). Install the "
                 f"headless GL packages (apt-get install {GL_PACKAGES.get(backend, GL_PACKAGES['egl'])}) "

@@ -9,7 +9,7 @@ physics, is identical in every worker.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import mujoco
@@ -22,11 +22,10 @@ VISUAL_GROUP = 0
 CONTACT_SOLREF = (0.01, 1.0)  # time constant 0.01 s, critical damping: measured good for clutter
 PARK_DISTANCE_M = 50.0  # parked bodies sit this far away, outside every camera view
 TABLE_HALF_SIZE_M = 1.0  # the rendered table plane extends well beyond the workspace
-PUSHER_BODY = "pusher"
-PUSHER_GROUP = 4  # collides, but is never drawn: captures show the heap only
-PUSHER_RADIUS_M = 0.01  # a 2 cm wide, 6 cm tall fingertip (a closed gripper's size)
-PUSHER_HALF_LENGTH_M = 0.03
-PUSHER_PARK_M = (-PARK_DISTANCE_M, -PARK_DISTANCE_M, 1.0)
+
+# Adds a caller's own bodies (a tool, say) to the scene's spec before it is compiled: the scene
+# itself holds only the table, the light, the camera and the objects.
+SpecHook = Callable[[mujoco.MjSpec], None]
 
 
 @dataclass(frozen=True)
@@ -72,6 +71,7 @@ class Instance:
 
     asset_index: int
     copy: int
+    body: str  # the body's name (body_name): how pose records name the instance
     body_id: int
     qpos_adr: int
     qvel_adr: int
@@ -92,7 +92,6 @@ class CompiledScene:
     hull_contype: np.ndarray  # compile-time values, restored when an instance is activated
     hull_conaffinity: np.ndarray
     geom_to_instance: np.ndarray  # geom id -> instance index + 1 (0: not an object)
-    pusher_mocap: int | None = None  # mocap index of the pusher body, when the scene has one
 
     def instances_of(self, asset_index: int) -> list[int]:
         return [i for i, inst in enumerate(self.instances) if inst.asset_index == asset_index]
@@ -103,6 +102,15 @@ def type_colour(index: int) -> tuple[float, float, float, float]:
     hue = (index * 0.618033988749895) % 1.0
     r, g, b = (0.5 + 0.4 * math.cos(2 * math.pi * (hue + k / 3.0)) for k in range(3))
     return (r, g, b, 1.0)
+
+
+def body_name(asset_name: str, copy: int) -> str:
+    """The name of copy `copy` of an asset's body (pose records name instances by it)."""
+    return f"{asset_name}_{copy}"
+
+
+def _copies(assets: Sequence[ObjectAsset], copies: Sequence[int] | None) -> list[int]:
+    return list(copies) if copies is not None else [a.max_instances for a in assets]
 
 
 def _add_mesh(
@@ -122,11 +130,11 @@ def build_spec(
     workspace_size_m: float,
     timestep_s: float,
     copies: Sequence[int] | None = None,
-    pusher: bool = False,
+    extend: SpecHook | None = None,
 ) -> mujoco.MjSpec:
-    """The scene as an MjSpec: plane table, light, camera, `copies[k]` parked instances of
-    asset k (default: each asset's max_instances) and, with `pusher`, a kinematic (mocap)
-    cylinder fingertip that pushes objects, parked far away."""
+    """The scene as an MjSpec: plane table, light, camera and `copies[k]` parked instances of
+    asset k (default: each asset's max_instances); `extend`, when given, then adds its own
+    bodies (they are not object instances)."""
     spec = mujoco.MjSpec()
     spec.modelname = "heap"
     spec.option.timestep = timestep_s
@@ -154,7 +162,7 @@ def build_spec(
     cam.pos = [0.0, 0.0, camera.height_m]
     cam.fovy = camera.fov_deg  # identity orientation looks down -z with image up = +y
 
-    copies = list(copies) if copies is not None else [a.max_instances for a in assets]
+    copies = _copies(assets, copies)
     slot = 0
     for k, asset in enumerate(assets):
         hull_names = []
@@ -170,7 +178,7 @@ def build_spec(
         )
         for c in range(copies[k]):
             body = world.add_body()
-            body.name = f"{asset.name}_{c}"
+            body.name = body_name(asset.name, c)
             body.pos = [PARK_DISTANCE_M + 0.5 * slot, PARK_DISTANCE_M, 0.0]
             slot += 1
             body.explicitinertial = True
@@ -196,23 +204,9 @@ def build_spec(
             vis.contype = 0
             vis.conaffinity = 0
             vis.rgba = list(type_colour(k))
-    if pusher:
-        _add_pusher(spec)
+    if extend is not None:
+        extend(spec)
     return spec
-
-
-def _add_pusher(spec: mujoco.MjSpec) -> None:
-    body = spec.worldbody.add_body()
-    body.name = PUSHER_BODY
-    body.mocap = True
-    body.pos = list(PUSHER_PARK_M)
-    tip = body.add_geom()
-    tip.name = "pusher_tip"
-    tip.type = mujoco.mjtGeom.mjGEOM_CYLINDER
-    tip.size = [PUSHER_RADIUS_M, PUSHER_HALF_LENGTH_M, 0.0]
-    tip.group = PUSHER_GROUP
-    tip.friction = [0.5, 0.005, 0.0001]
-    tip.solref = list(CONTACT_SOLREF)
 
 
 def compile_scene(
@@ -221,19 +215,23 @@ def compile_scene(
     workspace_size_m: float,
     timestep_s: float,
     copies: Sequence[int] | None = None,
-    pusher: bool = False,
+    extend: SpecHook | None = None,
 ) -> CompiledScene:
-    """Compile the scene once; the returned instances start parked (see `park_all`)."""
-    spec = build_spec(assets, camera, workspace_size_m, timestep_s, copies, pusher)
+    """Compile the scene once; the returned instances start parked (see `park_all`). The
+    instance table lists the object bodies in body-id order; bodies `extend` added are left out."""
+    spec = build_spec(assets, camera, workspace_size_m, timestep_s, copies, extend)
     model = spec.compile()
+    counts = _copies(assets, copies)
+    objects = {
+        body_name(asset.name, c): (k, c) for k, asset in enumerate(assets) for c in range(counts[k])
+    }
     instances = []
     geom_to_instance = np.zeros(model.ngeom, np.int32)
     for body_id in range(1, model.nbody):
         name = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, body_id)
-        if name == PUSHER_BODY:
-            continue
-        asset_name, _, copy = name.rpartition("_")
-        asset_index = next(k for k, a in enumerate(assets) if a.name == asset_name)
+        if name not in objects:
+            continue  # added by `extend`
+        asset_index, copy = objects[name]
         geoms = [g for g in range(model.ngeom) if model.geom_bodyid[g] == body_id]
         hulls = tuple(g for g in geoms if model.geom_group[g] == HULL_GROUP)
         visual = next(g for g in geoms if model.geom_group[g] == VISUAL_GROUP)
@@ -241,7 +239,8 @@ def compile_scene(
         instances.append(
             Instance(
                 asset_index=asset_index,
-                copy=int(copy),
+                copy=copy,
+                body=name,
                 body_id=body_id,
                 qpos_adr=int(model.jnt_qposadr[jnt]),
                 qvel_adr=int(model.jnt_dofadr[jnt]),
@@ -260,11 +259,6 @@ def compile_scene(
         hull_contype=model.geom_contype.copy(),
         hull_conaffinity=model.geom_conaffinity.copy(),
         geom_to_instance=geom_to_instance,
-        pusher_mocap=(
-            int(model.body_mocapid[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, PUSHER_BODY)])
-            if pusher
-            else None
-        ),
     )
 
 

@@ -5,12 +5,13 @@ from __future__ import annotations
 from pathlib import Path
 
 from datagen import objects
+from datagen.object_sets import load_set
 
 
 def run_objects(ctx) -> None:
     """`objects`: decompose the configured set into convex hulls (cached by mesh and parameters)."""
     cfg = ctx.config.objects
-    obj_set = objects.load_set(cfg.set, Path(cfg.objects_root))
+    obj_set = load_set(cfg.set, Path(cfg.objects_root))
     ctx.log.info("decomposing %d objects of set '%s'", len(obj_set.objects), obj_set.name)
 
     def progress(done: int, total: int) -> None:
@@ -66,8 +67,8 @@ def run_datagen(ctx) -> None:
 
     from datagen import coco, writer
     from datagen.errors import DatasetError
-    from datagen.generate import camera_of
     from datagen.objects import load_assets
+    from datagen.sim import camera_of
 
     cfg = ctx.config.datagen
     seed = ctx.config.seed

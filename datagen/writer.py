@@ -86,7 +86,12 @@ def encode_depth(depth_m: np.ndarray, depth_scale_m: float) -> np.ndarray:
 
 
 def decode_depth(png: np.ndarray, depth_scale_m: float) -> np.ndarray:
-    """uint16 units -> float32 metres; 0 (no return) becomes NaN."""
+    """uint16 units -> float32 metres; 0 (no return) becomes NaN.
+
+    The toolkit's one convention for missing depth in metres is NaN: what the renderer gives and
+    what this returns (the viewers read depth through here). Only the network's input differs:
+    maskrg.data.load_depth_m keeps the PNG's 0 (maskrg knows no datagen), and the depth
+    normalisation maps it to the far plane, like any return beyond depth_far_m."""
     depth = png.astype(np.float32) * np.float32(depth_scale_m)
     depth[png == 0] = np.nan
     return depth

@@ -80,7 +80,9 @@ class SampleKey(NamedTuple):
 
 
 def load_depth_m(path: Path, depth_scale_m: float) -> np.ndarray:
-    """A dataset depth PNG in metres (0 stays 0: no return)."""
+    """A dataset depth PNG in metres. No return stays 0 here, where datagen.writer.decode_depth
+    gives NaN: the network's normalisation clips it to the far plane either way, and 0 keeps
+    NaN out of tensors."""
     raw = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     if raw is None:
         raise DataError(f"cannot read depth image {path}: the file is missing or not a PNG")

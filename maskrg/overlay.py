@@ -8,13 +8,13 @@ overlay: an edit to the report must not change the benchmark's fingerprint.
 from __future__ import annotations
 
 import cv2
-import matplotlib.pyplot as plt
+import matplotlib
 import numpy as np
 
 FALSE_POSITIVE_SCORE = 0.5  # unmatched detections drawn as false positives from this confidence
 OVERLAY_SIDE_PX = 512  # overlays are upscaled (nearest) to about this side so outlines stay visible
 # Matched detections take tab10's colours without its red (missed objects) and grey (the depth).
-MATCH_COLOURS = tuple(plt.get_cmap("tab10")(k)[:3] for k in (0, 1, 2, 4, 5, 6, 8, 9))
+MATCH_COLOURS = tuple(matplotlib.colormaps["tab10"](k)[:3] for k in (0, 1, 2, 4, 5, 6, 8, 9))
 
 
 def _depth_grey(depth_m: np.ndarray) -> np.ndarray:

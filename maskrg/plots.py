@@ -1,25 +1,14 @@
-"""Figures of training and evaluation (matplotlib, Agg: no display needed)."""
+"""Mask-RG's training curves (curves.png) and the moving average the figures share; drawn with
+common.figures (no pyplot, no backend switch)."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
-import matplotlib
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from common.files import atomic_path  # noqa: E402
-from common.runlog import read_jsonl  # noqa: E402
-
-
-def save_figure(fig, path: Path) -> None:
-    try:
-        with atomic_path(Path(path)) as tmp:
-            fig.savefig(tmp, dpi=110, bbox_inches="tight")
-    finally:
-        plt.close(fig)  # long runs must not pile up open figures
+from common.figures import save_figure, subplots
+from common.runlog import read_jsonl
 
 
 def moving_average(values: np.ndarray, window: int) -> np.ndarray:
@@ -36,7 +25,7 @@ def moving_average(values: np.ndarray, window: int) -> np.ndarray:
 def plot_training_curves(train_log: Path, val_log: Path, out_png: Path) -> None:
     """Total and per-head losses (smoothed) and validation segm / bbox AP per epoch."""
     train, val = read_jsonl(train_log), read_jsonl(val_log)
-    fig, (ax_loss, ax_ap) = plt.subplots(1, 2, figsize=(11, 4))
+    fig, (ax_loss, ax_ap) = subplots(1, 2, figsize=(11, 4))
     if train:
         its = np.array([r["iteration"] for r in train])
         window = max(1, len(train) // 50)

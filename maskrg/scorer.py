@@ -13,6 +13,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 import torch
@@ -40,9 +41,22 @@ class SegScore:
         return self.n_true / self.n_objects if self.n_objects else 1.0
 
 
-def iou_matrix(masks: np.ndarray, gt_instance_ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+class ScoredScene(NamedTuple):
+    """A scene's score with the prediction it was computed from (the push environment passes
+    the prediction on in its `info`, so the masks can be drawn)."""
+
+    score: SegScore
+    prediction: Prediction
+
+
+def mask_iou_matrix(
+    masks: np.ndarray, gt_instance_ids: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """IoU between each predicted mask (N x H x W bool) and each visible ground-truth object of
-    an instance-id image (H x W int, 0 = background). Returns (ious N x G, gt ids G)."""
+    an instance-id image (H x W int, 0 = background). Returns (ious N x G, gt ids G).
+
+    On dense masks and an id image, as the push environment renders them; the COCO report's
+    `maskrg.matching.rle_iou_matrix` works on the RLEs of a result list instead."""
     gt_ids, labels = np.unique(gt_instance_ids, return_inverse=True)
     labels = labels.reshape(gt_instance_ids.shape)
     if gt_ids.size and gt_ids[0] == 0:
@@ -59,10 +73,14 @@ def iou_matrix(masks: np.ndarray, gt_instance_ids: np.ndarray) -> tuple[np.ndarr
     return ious, gt_ids.astype(np.int64)
 
 
-def match_one_to_one(ious: np.ndarray, iou_threshold: float) -> list[tuple[int, int]]:
-    """(prediction, gt) pairs with IoU > threshold, best pairs first, each side used at most
-    once. For thresholds >= 0.5 this is the unique best matching: ground-truth masks are
-    disjoint, so a prediction can exceed IoU 0.5 with one object at most."""
+def eq1_match(ious: np.ndarray, iou_threshold: float) -> list[tuple[int, int]]:
+    """Eq. 1's true detections: (prediction, gt) pairs with IoU > threshold, best pairs first,
+    each side used at most once. For thresholds >= 0.5 this is the unique best matching:
+    ground-truth masks are disjoint, so a prediction can exceed IoU 0.5 with one object at most.
+
+    By IoU, not by score, on purpose: Eq. 1 scores how well the scene is segmented, whatever the
+    confidences above the threshold; the COCO report (maskrg.matching.coco_greedy_assign) ranks
+    detections by score, as COCO's AP and AR do."""
     candidates = np.argwhere(ious > iou_threshold)
     order = np.argsort(-ious[candidates[:, 0], candidates[:, 1]], kind="stable")
     used_pred, used_gt, pairs = set(), set(), []
@@ -85,13 +103,13 @@ def segmentation_score(
     keep = pred.scores > confidence_threshold
     masks = pred.masks[keep]
     kept_index = np.flatnonzero(keep)
-    ious, gt_ids = iou_matrix(masks, gt_instance_ids)
+    ious, gt_ids = mask_iou_matrix(masks, gt_instance_ids)
     if len(gt_ids) > n_objects:
         raise ValueError(
             f"{len(gt_ids)} objects are visible but n_objects is {n_objects}: pass the number of "
             "objects dropped into the scene"
         )
-    pairs = match_one_to_one(ious, iou_threshold)
+    pairs = eq1_match(ious, iou_threshold)
     per_gt = np.zeros(len(gt_ids))
     for p, g in pairs:
         per_gt[g] = ious[p, g]
@@ -143,25 +161,23 @@ class Scorer:
         self.confidence_threshold = confidence_threshold
         self.iou_threshold = iou_threshold
         self.last_ms = 0.0
-        self.last_prediction: Prediction | None = None
 
     def predict(self, depth_m: np.ndarray) -> Prediction:
         image = self.preprocessing.to_tensor(depth_m)
         pred, self.last_ms = timed_predict(self.model, image, self.device, self.precision)
-        self.last_prediction = pred
         return pred
 
     def __call__(
         self, depth_m: np.ndarray, gt_instance_ids: np.ndarray, n_objects: int
-    ) -> SegScore:
-        """The push environment's score function (the prediction stays in last_prediction)."""
-        return self.score(depth_m, gt_instance_ids, n_objects)[0]
+    ) -> ScoredScene:
+        """The push environment's score function: the score and the prediction it came from."""
+        return self.score(depth_m, gt_instance_ids, n_objects)
 
     def score(
         self, depth_m: np.ndarray, gt_instance_ids: np.ndarray, n_objects: int
-    ) -> tuple[SegScore, Prediction]:
+    ) -> ScoredScene:
         pred = self.predict(depth_m)
-        return (
+        return ScoredScene(
             segmentation_score(
                 pred, gt_instance_ids, n_objects, self.confidence_threshold, self.iou_threshold
             ),

@@ -1,4 +1,5 @@
-"""The maskrg package's stages, as the pipeline runner calls them."""
+"""The `train-maskrg` stage, as the pipeline runner calls it (the evaluation's entry is in
+maskrg.eval_stage, so that editing it leaves the training fingerprint alone)."""
 
 from __future__ import annotations
 
@@ -27,26 +28,4 @@ def run_train(ctx) -> None:
         result.best_segm_ap,
         result.best_iteration,
         result.best_checkpoint,
-    )
-
-
-def run_eval(ctx) -> None:
-    """`eval-maskrg`: the COCO evaluation report of the upstream run's best (or last) checkpoint
-    on the upstream dataset's configured split."""
-    from maskrg.evaluate import evaluate_checkpoint
-
-    cfg = ctx.config.maskrg_eval
-    checkpoint = Path(ctx.upstream["train-maskrg"]) / "checkpoints" / f"{cfg.checkpoint}.pt"
-    dataset_dir = Path(ctx.upstream["datagen"]) / DATASET_DIR
-    metrics = evaluate_checkpoint(checkpoint, dataset_dir, ctx.run_dir, cfg, ctx.log)
-    log_summary(ctx.log, metrics, ctx.run_dir)
-
-
-def log_summary(log, metrics: dict, out_dir: Path) -> None:
-    segm = metrics["coco"]["segm"]["pycocotools"]
-    log.info(
-        "segm AR100 %.3f, %.0f ms/image; report: %s",
-        segm["AR100"],
-        metrics["inference_ms"]["mean"],
-        Path(out_dir) / "report.md",
     )

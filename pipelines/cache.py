@@ -9,10 +9,8 @@ found again and reused exactly when nothing it depends on changed.
 from __future__ import annotations
 
 import fcntl
-import functools
 import hashlib
 import importlib.metadata
-import importlib.util
 import json
 import os
 from collections.abc import Iterable, Iterator, Mapping
@@ -20,10 +18,8 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
-from common.files import file_sha256, write_bytes_atomic
+from common.files import write_bytes_atomic
 from pipelines.errors import StageError
-
-DIST_NAME = "push-to-see"
 
 
 def canonical_json(obj: Any) -> str:
@@ -67,52 +63,6 @@ def package_versions(distributions: Iterable[str]) -> dict[str, str]:
         except importlib.metadata.PackageNotFoundError:
             versions[name] = "not installed"
     return versions
-
-
-def source_hash(package_dir: Path) -> str:
-    """sha256 over every .py file of a package folder (relative path and bytes, in sorted order)."""
-    digest = hashlib.sha256()
-    for path in sorted(package_dir.rglob("*.py")):
-        if "__pycache__" in path.parts:
-            continue
-        digest.update(path.relative_to(package_dir).as_posix().encode())
-        digest.update(b"\0")
-        digest.update(path.read_bytes())
-        digest.update(b"\0")
-    return digest.hexdigest()
-
-
-def package_dir(package: str) -> Path:
-    """The folder of an importable top-level package, found without importing it."""
-    spec = importlib.util.find_spec(package)
-    if spec is None or not spec.submodule_search_locations:
-        raise StageError(
-            f"package '{package}' cannot be found; is the toolkit installed (make install)?"
-        )
-    return Path(next(iter(spec.submodule_search_locations)))
-
-
-def module_file(module: str) -> Path:
-    """The source file of a module inside a package (e.g. maskrg.train)."""
-    spec = importlib.util.find_spec(module)
-    if spec is None or spec.origin is None or spec.submodule_search_locations:
-        raise StageError(f"module '{module}' cannot be found; is the toolkit installed?")
-    return Path(spec.origin)
-
-
-@functools.cache
-def code_version(name: str) -> dict[str, str]:
-    """{"version": distribution version, "source_sha256": hash of the source}. `name` is a
-    top-level package (every .py file under it counts) or a dotted module (only its file counts:
-    a stage can name the modules it runs, so an edit elsewhere in the package, e.g. to the
-    evaluation report, does not invalidate a trained model)."""
-    try:
-        version = importlib.metadata.version(DIST_NAME)
-    except importlib.metadata.PackageNotFoundError:
-        version = "unknown"
-    if "." in name:
-        return {"version": version, "source_sha256": file_sha256(module_file(name))}
-    return {"version": version, "source_sha256": source_hash(package_dir(name))}
 
 
 # --------------------------------------------------------------------------- atomic files

@@ -1,6 +1,6 @@
 """`pipelines`: the command line of the toolkit.
 
-Expected errors (a bad config, a missing input, a stage not built yet) print one paragraph and
+Expected errors (a bad config, a missing input, a busy stage) print one paragraph and
 exit with status 2; anything else is a bug and keeps its traceback.
 """
 
@@ -13,10 +13,11 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from common.gl_and_torch import import_triton_before_gl
 from pipelines import config as config_mod
 from pipelines import runner
 from pipelines.errors import PipelineError
-from pipelines.stages import STAGES
+from pipelines.stages import STAGES, frozen_objects_config
 
 EXIT_EXPECTED_ERROR = 2
 EXIT_INTERRUPTED = 130
@@ -25,10 +26,10 @@ EXIT_INTERRUPTED = 130
 def _expected_errors() -> tuple[type[BaseException], ...]:
     from datagen.errors import DatagenError
     from maskrg.errors import MaskRGError
-    from pushdqn.benchmark import BenchmarkError
+    from pushdqn.errors import PushDQNError
     from pushdqn.heaps import HeapError
 
-    return (PipelineError, DatagenError, MaskRGError, BenchmarkError, HeapError)
+    return (PipelineError, DatagenError, MaskRGError, PushDQNError, HeapError)
 
 
 def _add_config_args(parser: argparse.ArgumentParser) -> None:
@@ -71,7 +72,7 @@ def _cmd_status(args: argparse.Namespace) -> int:
         out = [
             {
                 "stage": r.name,
-                "state": r.state if r.stage.built else "not built",
+                "state": r.state,
                 "fingerprint": r.fingerprint,
                 "run_dir": str(r.run_dir),
                 "progress": r.progress,
@@ -87,7 +88,7 @@ def _cmd_status(args: argparse.Namespace) -> int:
         print(json.dumps(out, indent=2))
         return 0
     for r in rows:
-        print(runner.describe(r) if r.stage.built else f"{r.name:<14} {'not built':<11} (planned)")
+        print(runner.describe(r))
         if stale[r.name]:
             latest, reasons = stale[r.name]
             differs = "; ".join(reasons) if reasons else "nothing recorded (same inputs?)"
@@ -98,8 +99,7 @@ def _cmd_status(args: argparse.Namespace) -> int:
 def _cmd_list(args: argparse.Namespace) -> int:
     for stage in STAGES:
         up = ", ".join(stage.upstream) or "-"
-        built = "" if stage.built else "  [not built yet]"
-        print(f"{stage.name:<14} {stage.description} (upstream: {up}){built}")
+        print(f"{stage.name:<14} {stage.description} (upstream: {up})")
     return 0
 
 
@@ -109,20 +109,18 @@ def _cmd_config(args: argparse.Namespace) -> int:
         print(config_mod.to_toml(cfg), end="")
         return 0
     stage = STAGES[args.stage]
-    if not stage.config_keys:
-        print(f"# stage '{stage.name}' has no config section yet (not built)")
-        return 0
     print(f"# resolved config of stage '{stage.name}' (preset {args.preset})")
     print(config_mod.to_toml(cfg, stage.config_keys), end="")
     return 0
 
 
 def _cmd_objects(args: argparse.Namespace) -> int:
-    from datagen import objects
+    from datagen.mesh_import import import_folder
+    from datagen.object_sets import list_sets
 
     cfg = _load(args).objects
     if args.objects_cmd == "import":
-        report = objects.import_folder(
+        report = import_folder(
             Path(args.dir),
             args.name,
             Path(cfg.objects_root),
@@ -138,17 +136,17 @@ def _cmd_objects(args: argparse.Namespace) -> int:
         print(f"set '{args.name}': {len(report.imported)} objects -> {report.manifest_path}")
         return 0 if report.imported else EXIT_EXPECTED_ERROR
     if args.objects_cmd == "list":
-        for name, count, source in objects.list_sets(Path(cfg.objects_root)):
+        for name, count, source in list_sets(Path(cfg.objects_root)):
             print(f"{name:<16} {count:>3} objects  ({source})")
         return 0
     if args.objects_cmd == "show":
-        from datagen import viz
+        from datagen.object_sheet import show_object_set
 
         # Through the runner, so the set is decomposed first (or taken from the cache).
         full = runner.replace_section(_load(args), "objects", set=args.name)
         plan = runner.run_stage(STAGES, full, "objects")
         out = Path(args.out or f"{args.name}_objects.png")
-        paths = viz.show_object_set(args.name, plan[-1].run_dir, out)
+        paths = show_object_set(args.name, plan[-1].run_dir, out)
         for path in paths:
             print(f"wrote {path}")
         return 0
@@ -164,11 +162,9 @@ def _cmd_validate(args: argparse.Namespace) -> int:
 
 
 def _cmd_view(args: argparse.Namespace) -> int:
-    from datagen import viz
+    from datagen.scene_view import view_scene
 
-    for path in viz.view_scene(
-        Path(args.dataset), args.scene, Path(args.out) if args.out else None
-    ):
+    for path in view_scene(Path(args.dataset), args.scene, Path(args.out) if args.out else None):
         print(f"wrote {path}")
     return 0
 
@@ -187,8 +183,8 @@ def default_eval_dir(checkpoint: Path, dataset: Path) -> Path:
 
 def _cmd_eval_maskrg(args: argparse.Namespace) -> int:
     from maskrg.data import read_dataset_meta
+    from maskrg.eval_stage import log_summary
     from maskrg.evaluate import evaluate_checkpoint
-    from maskrg.stage import log_summary
 
     cfg = _load(args).maskrg_eval
     checkpoint, dataset = Path(args.checkpoint), Path(args.dataset)
@@ -202,8 +198,7 @@ def _cmd_eval_maskrg(args: argparse.Namespace) -> int:
 
 def _cmd_play(args: argparse.Namespace) -> int:
     from datagen.objects import load_assets
-    from pipelines.evaluation import heap_objects_config
-    from pushdqn.benchmark import make_policy, policy_spec
+    from pushdqn.eval_policies import make_policy, policy_spec
     from pushdqn.heaps import HeapError
     from pushdqn.play import play
     from pushdqn.scoring import ScoredEnvSpec, make_scored_env
@@ -215,7 +210,7 @@ def _cmd_play(args: argparse.Namespace) -> int:
     config = _load(args)
     if heap is not None:  # a benchmark heap loads with the frozen meshes it was made with
         set_name = json.loads(heap.read_text("utf-8")).get("object_set", args.objects)
-        full = heap_objects_config(config, set_name)
+        full = frozen_objects_config(config, set_name)
     else:
         full = runner.replace_section(config, "objects", set=args.objects)
     objects_dir = runner.run_stage(STAGES, full, "objects")[-1].run_dir
@@ -242,7 +237,6 @@ def _cmd_play(args: argparse.Namespace) -> int:
             heap,
             args.seed,
             args.pushes,
-            last_prediction=lambda: env.score_fn.last_prediction,
         )
     finally:
         env.close()
@@ -257,8 +251,10 @@ def _cmd_play(args: argparse.Namespace) -> int:
 
 
 def _cmd_eval_pushdqn(args: argparse.Namespace) -> int:
-    from pipelines.evaluation import log_table, run_benchmark
-    from pushdqn.benchmark import BenchmarkError, policy_spec
+    from pushdqn.benchmark import run_benchmark
+    from pushdqn.errors import BenchmarkError
+    from pushdqn.eval_policies import policy_spec
+    from pushdqn.eval_stage import heap_objects_dirs, log_table
 
     config = _load(args)
     # 'dqn' alone means the train-pushdqn run's network, which only the stage knows.
@@ -273,7 +269,13 @@ def _cmd_eval_pushdqn(args: argparse.Namespace) -> int:
     out = Path(args.out or f"data/eval/pushdqn_{names}")
     out.mkdir(parents=True, exist_ok=True)
     log = logging.getLogger("eval-pushdqn")
-    summary = run_benchmark(config, Path(args.checkpoint), None, out, log)
+    # The heaps' `objects` runs, built through the graph as `pipelines run` would build them.
+    upstream = {
+        name: runner.run_stage(STAGES, with_set, stage)[-1].run_dir
+        for name, (stage, with_set) in STAGES["eval-pushdqn"].config_upstream(config).items()
+    }
+    objects_dirs = heap_objects_dirs(config.pushdqn_eval, upstream)
+    summary = run_benchmark(config, objects_dirs, Path(args.checkpoint), None, out, log)
     log_table(log, summary, out)
     return 0
 
@@ -427,6 +429,7 @@ def _setup_logging() -> None:
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     _setup_logging()
+    import_triton_before_gl()  # a command may render and then run torch (common/gl_and_torch.py)
     try:
         return args.func(args)
     except _expected_errors() as exc:

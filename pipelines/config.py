@@ -149,6 +149,8 @@ def _check_layer(schema: type, data: Mapping[str, Any], source: str, prefix: str
         key = f"{prefix}{name}"
         if name not in fields:
             raise _unknown_key(key, name, fields, source)
+        if chosen_by := fields[name].metadata.get("chosen_by"):
+            raise ConfigError(f"config key '{key}' in {source} is not a setting: {chosen_by}")
         tp = hints[name]
         if dataclasses.is_dataclass(tp):
             if not isinstance(value, Mapping):
@@ -287,7 +289,13 @@ def load_config(
     merged: dict = {}
     for layer in layers:
         merged = _merge(merged, layer)
-    return _build(schema, merged)
+    config = _build(schema, merged)
+    if isinstance(config, Config):
+        # `pipelines run objects` alone decomposes the dataset's set; the stage graph hands every
+        # other consumer's `objects` run its own set (pipelines.stages).
+        objects = dataclasses.replace(config.objects, set=config.datagen.objects)
+        config = dataclasses.replace(config, objects=objects)
+    return config
 
 
 # --------------------------------------------------------------------------- printing
@@ -300,7 +308,11 @@ def to_toml(config: Any, keys: Iterable[str] | None = None) -> str:
     lines: list[str] = []
 
     def emit(obj: Any, fs: list[dataclasses.Field], prefix: str) -> None:
-        scalars = [f for f in fs if not dataclasses.is_dataclass(getattr(obj, f.name))]
+        scalars = [
+            f
+            for f in fs
+            if not dataclasses.is_dataclass(getattr(obj, f.name)) and "chosen_by" not in f.metadata
+        ]
         for f in scalars:
             if help_text := f.metadata.get("help"):
                 lines.append(f"# {help_text}")

@@ -1,6 +1,6 @@
 """Errors raised by the pipeline runner.
 
-Every expected failure (a bad config, a missing input, a stage that is not built) is a
+Every expected failure (a bad config, a missing input, a stage busy in another process) is a
 `PipelineError`; the CLI prints its message without a traceback. Anything else is a bug and
 keeps its traceback.
 """
@@ -17,4 +17,4 @@ class ConfigError(PipelineError):
 
 
 class StageError(PipelineError):
-    """A stage is unknown, not built yet, busy in another process, or its inputs are missing."""
+    """A stage is unknown, busy in another process, or its inputs are missing."""

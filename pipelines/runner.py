@@ -22,7 +22,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
-from pipelines import cache
+from pipelines import cache, code
 from pipelines.config import to_plain
 from pipelines.errors import StageError
 
@@ -67,33 +67,36 @@ class Stage:
     # "section.key"s that change how a stage runs but not what it outputs (e.g. worker counts):
     # left out of the fingerprint, so a run resumes whatever their value.
     unfingerprinted: tuple[str, ...] = ()
-    # Packages (every source file) or dotted modules (one file) whose source is fingerprinted.
-    code_packages: tuple[str, ...] = ()
     # Third-party distributions whose installed version can change what the stage writes
     # (geometry, physics, rendering, training numerics): fingerprinted and recorded in the lock,
     # so an upgrade that changes outputs never reuses a run made before it.
     packages: tuple[str, ...] = ()
-    # "module:function" (imported only when the stage runs) or a callable; None: not built yet.
-    entry: str | Callable[[StageContext], None] | None = None
+    # "module:function", imported only when the stage runs; its code (pipelines.code: the
+    # function and every toolkit module it imports) is fingerprinted. A callable (tests, a
+    # stage defined in a script) has no code fingerprint.
+    entry: str | Callable[[StageContext], None] = ""
     # The config the upstream stages are resolved with (e.g. datagen names its object set).
     upstream_config: Callable[[Any], Any] | None = None
+    # Upstream runs that depend on the config: {name: (stage, config)}, e.g. one `objects` run
+    # per object set the benchmark heaps are made of. Planned, built and recorded in the lock
+    # like `upstream`; the stage finds each run folder as ctx.upstream[name].
+    config_upstream: Callable[[Any], Mapping[str, tuple[str, Any]]] | None = None
     # Extra content the fingerprint covers (e.g. hashes of a user's imported meshes).
     inputs: Callable[[Any], Mapping[str, Any]] | None = None
 
-    @property
-    def built(self) -> bool:
-        return self.entry is not None
+    def __post_init__(self) -> None:
+        if not self.entry:
+            raise ValueError(f"stage '{self.name}' has no entry (module:function or a callable)")
 
     def resolve_entry(self) -> Callable[[StageContext], None]:
-        if self.entry is None:
-            raise StageError(
-                f"stage '{self.name}' is not built yet ({self.description}); "
-                "it is planned in the issue tracker. Nothing was run."
-            )
         if callable(self.entry):
             return self.entry
         module, _, func = self.entry.partition(":")
         return getattr(importlib.import_module(module), func)
+
+    def code(self) -> dict[str, str]:
+        """The version of the code the stage runs (empty for a callable entry)."""
+        return code.code_version(self.entry) if isinstance(self.entry, str) else {}
 
 
 class StageRegistry:
@@ -132,7 +135,7 @@ class PlannedStage:
     state: str  # missing / partial / failed / interrupted / complete
     progress: dict | None = None
     lock: dict | None = None
-    code: dict[str, Any] = dataclasses.field(default_factory=dict)  # code_version per package
+    code: dict[str, str] = dataclasses.field(default_factory=dict)  # module -> source sha256
     inputs: dict[str, Any] = dataclasses.field(default_factory=dict)
     packages: dict[str, str] = dataclasses.field(default_factory=dict)  # distribution -> version
 
@@ -165,20 +168,6 @@ def _state_of(run_dir: Path, fingerprint: str) -> tuple[str, dict | None, dict |
     return status, lock, progress
 
 
-def upstream_closure(registry: StageRegistry, name: str) -> list[str]:
-    """`name` and every stage it depends on, upstream first."""
-    order: list[str] = []
-
-    def visit(stage_name: str) -> None:
-        for up in registry[stage_name].upstream:
-            visit(up)
-        if stage_name not in order:
-            order.append(stage_name)
-
-    visit(name)
-    return order
-
-
 def plan_stage(registry: StageRegistry, config: Any, name: str) -> list[PlannedStage]:
     """The target stage and all its upstream stages in run order, each with its state."""
     order: list[PlannedStage] = []
@@ -188,18 +177,31 @@ def plan_stage(registry: StageRegistry, config: Any, name: str) -> list[PlannedS
         stage = registry[stage_name]
         up_cfg = stage.upstream_config(cfg) if stage.upstream_config else cfg
         upstream = {up: visit(up, up_cfg).fingerprint for up in stage.upstream}
-        code = {pkg: cache.code_version(pkg) for pkg in stage.code_packages}
+        if stage.config_upstream:
+            for up_name, (up, extra_cfg) in stage.config_upstream(cfg).items():
+                upstream[up_name] = visit(up, extra_cfg).fingerprint
+        code_versions = stage.code()
         inputs = dict(stage.inputs(cfg)) if stage.inputs else {}
         packages = cache.package_versions(stage.packages)
         section = _config_section(cfg, stage.config_keys, stage.unfingerprinted)
-        fp = cache.fingerprint(stage.name, section, upstream, code, inputs, packages)
+        fp = cache.fingerprint(stage.name, section, upstream, code_versions, inputs, packages)
         key = (stage.name, fp)
         if key in seen:
             return seen[key]
         run_dir = Path(cfg.run_root) / stage.name / fp[:FINGERPRINT_DIR_CHARS]
         state, lock, progress = _state_of(run_dir, fp)
         planned = PlannedStage(
-            stage, fp, run_dir, cfg, upstream, state, progress, lock, code, inputs, packages
+            stage,
+            fp,
+            run_dir,
+            cfg,
+            upstream,
+            state,
+            progress,
+            lock,
+            code_versions,
+            inputs,
+            packages,
         )
         seen[key] = planned
         order.append(planned)
@@ -271,9 +273,12 @@ def stale_reasons(planned: PlannedStage) -> tuple[Path, list[str]] | None:
     for up, fp in planned.upstream.items():
         if lock.get("upstream", {}).get(up) != fp:
             reasons.append(f"upstream {up} is another run")
-    for pkg, version in planned.code.items():
-        if lock.get("code_version", {}).get(pkg) != version:
-            reasons.append(f"code of {pkg} changed")
+    old_code = lock.get("code_version", {})
+    changed = sorted(
+        m for m in set(old_code) | set(planned.code) if old_code.get(m) != planned.code.get(m)
+    )
+    if changed:
+        reasons.append(f"code changed: {', '.join(changed)}")
     old_inputs = lock.get("inputs")
     if old_inputs is not None:
         for key in sorted(set(old_inputs) | set(planned.inputs)):
@@ -387,31 +392,28 @@ def run_stage(
 ) -> list[PlannedStage]:
     """Run `name` and whatever upstream stage is not complete. `force` reruns `name` itself from
     scratch (its upstream stages are reused when complete). Returns the plan as it was found."""
-    for stage_name in upstream_closure(registry, name):
-        if not registry[stage_name].built:
-            registry[stage_name].resolve_entry()  # raises: say so before anything runs
     plan = plan_stage(registry, config, name)
-    # Keyed by (stage, fingerprint): one plan can hold two runs of a stage (e.g. two object
-    # sets), and each stage must get the upstream run its own fingerprint was made from.
-    done_dirs: dict[tuple[str, str], Path] = {}
+    # Keyed by fingerprint (it names the stage too): one plan can hold two runs of a stage (e.g.
+    # two object sets), and each stage must get the upstream run its own fingerprint was made from.
+    done_dirs: dict[str, Path] = {}
     for planned in plan:
         is_target = planned.name == name
         rerun = is_target and force
         if planned.state == "complete" and not rerun:
             echo(f"skip {planned.name}: complete with the same fingerprint ({planned.run_dir})")
-            done_dirs[planned.name, planned.fingerprint] = planned.run_dir
+            done_dirs[planned.fingerprint] = planned.run_dir
             continue
         verb = {"missing": "run", "complete": "rerun (--force)"}.get(planned.state, "resume")
         if rerun and planned.state != "complete":
             verb = "rerun (--force)"
         if dry_run:
             echo(f"would {verb} {planned.name} -> {planned.run_dir}")
-            done_dirs[planned.name, planned.fingerprint] = planned.run_dir
+            done_dirs[planned.fingerprint] = planned.run_dir
             continue
         echo(f"{verb} {planned.name} -> {planned.run_dir}")
-        upstream_dirs = {up: done_dirs[up, fp] for up, fp in planned.upstream.items()}
+        upstream_dirs = {up: done_dirs[fp] for up, fp in planned.upstream.items()}
         _execute(planned, upstream_dirs, force=rerun)
-        done_dirs[planned.name, planned.fingerprint] = planned.run_dir
+        done_dirs[planned.fingerprint] = planned.run_dir
     return plan
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
 from pipelines.runner import Stage, StageRegistry, replace_section
@@ -23,55 +24,6 @@ def _objects_inputs(config: Any) -> dict[str, Any]:
     return set_input_hashes(config.objects)
 
 
-# What training computes with. Left out on purpose: maskrg.config (the resolved config values are
-# fingerprinted themselves), errors (messages), plots (curves.png) and stage (a thin wrapper that
-# also holds the evaluation's entry point).
-TRAIN_MASKRG_MODULES = tuple(
-    f"maskrg.{m}"
-    for m in ("checkpoint", "cocoeval", "data", "inference", "model", "train")
-) + ("common.files", "common.runlog", "common.torch_runtime")
-
-# What Push-DQN training computes with: the environment, the network, replay and the loop, the
-# frozen scorer's inference path, and all of datagen (the heaps and their physics). Left out on
-# purpose: errors, plots (failure_rate.png), play and the benchmark, so building the evaluation
-# does not throw away a trained Q-network.
-TRAIN_PUSHDQN_MODULES = (
-    tuple(
-        f"pushdqn.{m}"
-        for m in (
-            "actions",
-            "baselines",
-            "config",
-            "env",
-            "heaps",
-            "heightmap",
-            "policy",
-            "replay",
-            "reward",
-            "scoring",
-            "stage",
-            "train",
-        )
-    )
-    + tuple(
-        f"maskrg.{m}"
-        for m in ("checkpoint", "config", "data", "inference", "model", "scorer")
-    )
-    + ("datagen", "common.files", "common.runlog", "common.torch_runtime")
-)
-
-# The evaluation runs training's environment and scorer, the benchmark and its report.
-EVAL_PUSHDQN_MODULES = TRAIN_PUSHDQN_MODULES + (
-    "pushdqn.benchmark",
-    "pushdqn.eval_config",
-    "pushdqn.metrics",
-    "pushdqn.play",
-    "pushdqn.report",
-    "maskrg.overlay",
-    "pipelines.evaluation",
-)
-
-
 # Third-party packages whose version can change what a stage writes, fingerprinted with it (an
 # upgrade of one makes a new run; `pipelines status` says which changed). Figure and recording
 # libraries (matplotlib, rerun-sdk) are left out: they change how results look, not the results.
@@ -85,9 +37,42 @@ PUSHING_PACKAGES = (*LEARNING_PACKAGES, "mujoco", "gymnasium")
 
 
 def _heap_inputs(config: Any) -> dict[str, Any]:
-    from pipelines.evaluation import heap_input_hashes
+    from pushdqn.eval_plan import heap_input_hashes
 
-    return heap_input_hashes(config)
+    return heap_input_hashes(config.pushdqn_eval)
+
+
+def frozen_objects_config(config: Any, object_set: str) -> Any:
+    """`config` with its `objects` section set to the frozen meshes of a benchmark heap's object
+    set (`pushdqn_eval.objects_dir`/benchmark-<set>), decomposed with the config's settings."""
+    from datagen.object_sets import MANIFEST
+    from pushdqn.heaps import HeapError, frozen_set_name
+
+    objects_dir = Path(config.pushdqn_eval.objects_dir)
+    name = frozen_set_name(object_set)
+    if not (objects_dir / name / MANIFEST).is_file():
+        raise HeapError(
+            f"the heaps of object set '{object_set}' load from its frozen meshes in "
+            f"{objects_dir / name}, which are missing: restore them with `git checkout -- "
+            f"{objects_dir}`, point pushdqn_eval.objects_dir at them, or make new heaps (and "
+            "their frozen meshes) with `python scripts/make_benchmark_heaps.py --freeze`"
+        )
+    return replace_section(config, "objects", set=name, objects_root=str(objects_dir))
+
+
+def _heap_object_runs(config: Any) -> dict[str, tuple[str, Any]]:
+    """One `objects` run per object set the benchmark heaps are made of, from its frozen meshes.
+    A set whose heaps or frozen meshes are missing plans none: the run says how to make them."""
+    from pushdqn.eval_plan import heap_object_sets
+    from pushdqn.heaps import HeapError
+
+    runs = {}
+    for name in heap_object_sets(config.pushdqn_eval):
+        try:
+            runs[f"objects:{name}"] = ("objects", frozen_objects_config(config, name))
+        except HeapError:
+            continue
+    return runs
 
 
 STAGES = StageRegistry(
@@ -97,7 +82,6 @@ STAGES = StageRegistry(
             description="build or import an object set and convex-decompose it (coacd)",
             config_keys=("objects",),
             unfingerprinted=("objects.workers",),
-            code_packages=("datagen", "common"),
             packages=GEOMETRY_PACKAGES,
             entry="datagen.stage:run_objects",
             inputs=_objects_inputs,
@@ -108,7 +92,6 @@ STAGES = StageRegistry(
             upstream=("objects",),
             config_keys=("seed", "datagen"),
             unfingerprinted=("datagen.workers",),
-            code_packages=("datagen", "common"),
             packages=SIMULATION_PACKAGES,
             entry="datagen.stage:run_datagen",
             upstream_config=_objects_of_datagen,
@@ -125,9 +108,6 @@ STAGES = StageRegistry(
                 "maskrg.log_every_iters",
                 "maskrg.checkpoint_every_iters",
             ),
-            # The modules training runs: adding to maskrg (the report, the scorer) or editing the
-            # evaluation does not invalidate a trained model.
-            code_packages=TRAIN_MASKRG_MODULES,
             # faster-coco-eval scores validation, which picks best.pt.
             packages=EVALUATION_PACKAGES,
             entry="maskrg.stage:run_train",
@@ -138,9 +118,8 @@ STAGES = StageRegistry(
             upstream=("train-maskrg", "datagen"),
             config_keys=("maskrg_eval",),
             unfingerprinted=("maskrg_eval.threads",),
-            code_packages=("maskrg", "common"),
             packages=EVALUATION_PACKAGES,
-            entry="maskrg.stage:run_eval",
+            entry="maskrg.eval_stage:run_eval",
         ),
         Stage(
             name="train-pushdqn",
@@ -153,7 +132,6 @@ STAGES = StageRegistry(
                 "pushdqn.plot_every",
                 "datagen.workers",
             ),
-            code_packages=TRAIN_PUSHDQN_MODULES,
             packages=PUSHING_PACKAGES,
             entry="pushdqn.stage:run_train",
             upstream_config=_objects_of_pushdqn,
@@ -168,9 +146,9 @@ STAGES = StageRegistry(
                 "pushdqn_eval.threads",
                 "datagen.workers",
             ),
-            code_packages=EVAL_PUSHDQN_MODULES,
             packages=PUSHING_PACKAGES,
-            entry="pipelines.evaluation:run_eval_pushdqn",
+            entry="pushdqn.eval_stage:run_eval",
+            config_upstream=_heap_object_runs,
             inputs=_heap_inputs,
         ),
     ]

@@ -3,22 +3,22 @@
 `reset(seed=s)` drops a random heap of 28-34 objects (datagen's drop-and-settle, seeded by s);
 `reset(options={"heap": path})` loads a fixed benchmark heap (pushdqn.heaps), which renders
 the same initial depth every time. An action is a heightmap cell and one of 16 directions
-(pushdqn.actions): the pusher (a 2 cm wide cylinder, never drawn) comes down above the cell to
-just over the highest point under its footprint (at least 5 mm above the table), pushes 0.1 m
-straight along the direction (shortened to stay inside the workspace), lifts, and the heap
-settles with datagen's criteria. Then the scene is captured, the heightmaps are projected and
-the scorer gives M (Eq. 1); the reward is Eq. 2, with a change when more than `change_pixels`
-heightmap cells moved by more than 1 cm.
+(pushdqn.actions): the pusher (pushdqn.pusher, a 2 cm wide cylinder never drawn) comes down over
+the cell to just above the highest point under its footprint (at least 5 mm above the table),
+pushes 0.1 m straight along the direction (shortened to stay inside the workspace), lifts, and
+the heap settles with datagen's criteria. Then the scene is captured, the heightmaps are
+projected and the scorer gives M (Eq. 1); the reward is Eq. 2, with a change when more than
+`change_pixels` heightmap cells moved by more than 1 cm.
 
 The observation is the colour and height heightmaps; `info` carries M, n_true, n_false_neg,
 the change count, the ground-truth instance ids at camera resolution (what the scorer used) and
-the time spent in physics, rendering and scoring.
+the scorer's prediction (its masks, for drawing; None from a scorer without any). The time spent
+in physics, rendering and scoring is in `timings`, not `info`.
 """
 
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -30,17 +30,23 @@ import numpy as np
 from datagen import physics
 from datagen.config import DatagenConfig
 from datagen.errors import SimulationError
-from datagen.generate import HeapWorker
 from datagen.objects import ObjectAsset
-from datagen.scene import PUSHER_HALF_LENGTH_M, PUSHER_PARK_M, PUSHER_RADIUS_M, activate, park_all
+from datagen.sim import HeapSim
 from pushdqn.actions import N_DIRECTIONS, Push, table_step
 from pushdqn.heightmap import Workspace, changed_pixels, heightmaps
+from pushdqn.pusher import (
+    PUSHER_HALF_LENGTH_M,
+    PUSHER_PARK_M,
+    PUSHER_RADIUS_M,
+    add_pusher,
+    pusher_mocap,
+)
 from pushdqn.reward import push_reward
+from pushdqn.scene_score import SceneScore, ScoreFn
 
-# (depth_m, instance_ids, n_objects) -> object with .score, .n_true, .n_false_neg
-ScoreFn = Callable[[np.ndarray, np.ndarray, int], Any]
 TEXTURELESS_RGBA = (0.7, 0.7, 0.7, 1.0)  # every object the same colour, as in the paper
 MAX_HEIGHT_M = 1.0  # heightmaps are clipped here (a heap is a few cm high)
+HEAP_SEED = 0  # reset(seed=s) drops heap s of datagen's random heaps of this seed
 
 
 @dataclass(frozen=True)
@@ -80,8 +86,9 @@ class PushEnv(gym.Env):
     ) -> None:
         self.cfg = cfg
         heap_cfg = replace(datagen_cfg, min_objects=cfg.min_objects, max_objects=cfg.max_objects)
-        self.worker = HeapWorker(assets, heap_cfg, seed=0, pusher=True)
-        self.scene, self.data = self.worker.scene, self.worker.data
+        self.sim = HeapSim(assets, heap_cfg, extend=add_pusher)
+        self.scene, self.data = self.sim.scene, self.sim.data
+        self.pusher = pusher_mocap(self.scene.model)
         self.score_fn = score_fn
         self.workspace = Workspace(datagen_cfg.workspace_size_m, cfg.resolution_m)
         side = self.workspace.side_px
@@ -96,7 +103,6 @@ class PushEnv(gym.Env):
             model = self.scene.model
             for inst in self.scene.instances:
                 model.geom_rgba[inst.visual_geom] = TEXTURELESS_RGBA
-        self.active: list[int] = []
         self.pushes = 0
         self._obs: dict[str, np.ndarray] = {}
         self._score: Any = None
@@ -113,11 +119,10 @@ class PushEnv(gym.Env):
         if "heap" in options:
             from pushdqn.heaps import load_heap
 
-            self.active = self._place(load_heap(Path(options["heap"]), self.scene))
+            self.sim.place(load_heap(Path(options["heap"]), self.scene))
         else:
             index = int(self.np_random.integers(2**31 - 1)) if seed is None else int(seed)
-            result, _, _ = self.worker.simulate(index)
-            self.active = list(result.instances)
+            self.sim.random_heap(HEAP_SEED, index)
         self.pushes = 0
         obs, info = self._observe()
         info["already_solved"] = bool(self._score.score > self.cfg.success_threshold)
@@ -150,68 +155,44 @@ class PushEnv(gym.Env):
         return obs, float(reward), terminated, truncated, info
 
     def close(self) -> None:
-        self.worker.close()
+        self.sim.close()
 
     def get_state(self) -> dict:
         """Everything to continue this episode exactly: the full MuJoCo integration state
         (warm starts included), the heap's instances and the push count."""
-        model, data = self.scene.model, self.data
-        spec = mujoco.mjtState.mjSTATE_INTEGRATION
-        state = np.empty(mujoco.mj_stateSize(model, spec))
-        mujoco.mj_getState(model, data, state, spec)
-        return {"mujoco": state, "active": list(self.active), "pushes": self.pushes}
+        return {"mujoco": self.sim.get_state(), "active": list(self.active), "pushes": self.pushes}
 
     def set_state(self, state: dict) -> tuple[dict[str, np.ndarray], dict]:
         """Restore a get_state() snapshot; returns the observation and info of that state."""
-        from datagen.scene import pose_of
-
-        park_all(self.scene, self.data)
-        mujoco.mj_setState(
-            self.scene.model, self.data, state["mujoco"], mujoco.mjtState.mjSTATE_INTEGRATION
-        )
-        self.active = list(state["active"])
-        for index in self.active:  # collisions and gravity back on, poses untouched
-            pos, quat = pose_of(self.scene, self.data, index)
-            vel = self.data.qvel[self.scene.instances[index].qvel_adr :][:6].copy()
-            activate(self.scene, self.data, index, pos, quat)
-            self.data.qvel[self.scene.instances[index].qvel_adr :][:6] = vel
-        mujoco.mj_setState(
-            self.scene.model, self.data, state["mujoco"], mujoco.mjtState.mjSTATE_INTEGRATION
-        )
-        mujoco.mj_forward(self.scene.model, self.data)
+        self.sim.set_state(state["mujoco"], state["active"])
         self.pushes = int(state["pushes"])
         return self._observe()
 
     @property
-    def last_score(self) -> Any:
+    def active(self) -> list[int]:
+        """The heap's instances (instance-table indices), in heap order: object k is k + 1."""
+        return self.sim.active
+
+    @property
+    def last_score(self) -> SceneScore:
         """The scorer's result for the current state (SegScore for the Mask-RG scorer)."""
         return self._score
 
     # ------------------------------------------------------------------ internals
 
-    def _place(self, objects: list[tuple[int, np.ndarray, np.ndarray]]) -> list[int]:
-        park_all(self.scene, self.data)
-        for index, pos, quat in objects:
-            activate(self.scene, self.data, index, pos, quat)
-        mujoco.mj_forward(self.scene.model, self.data)
-        return [index for index, _, _ in objects]
-
     def _observe(self) -> tuple[dict[str, np.ndarray], dict]:
         t0 = time.perf_counter()
-        frame = self.worker.renderer.capture(self.data, rgb=True)
+        frame = self.sim.capture(rgb=True)
         cam = self.scene.camera
         height, colour = heightmaps(
             frame.depth_m, cam.intrinsics(), cam.camera_to_world(), self.workspace, frame.rgb
         )
         height = np.minimum(height, MAX_HEIGHT_M)
-        # Renderer labels are instance-table indices + 1; the episode's objects are 1..n.
-        relabel = np.zeros(len(self.scene.instances) + 1, np.int32)
-        for k, index in enumerate(self.active):
-            relabel[index + 1] = k + 1
-        ids = relabel[frame.instance_ids]
+        ids = frame.instance_ids  # the heap's objects are 1..n, in heap order
         render_s = time.perf_counter() - t0
         t0 = time.perf_counter()
-        self._score = self.score_fn(frame.depth_m, ids, len(self.active))
+        scored = self.score_fn(frame.depth_m, ids, len(self.active))
+        self._score = scored.score
         score_s = time.perf_counter() - t0
         self._obs = {"colour": colour, "height_m": height}
         info = {
@@ -221,6 +202,9 @@ class PushEnv(gym.Env):
             "n_objects": len(self.active),
             "instance_ids": ids,
             "depth_m": frame.depth_m,
+            # Deterministic like the rest of info (one depth image, one prediction); not kept
+            # past the step by training or replay, which store observations only.
+            "prediction": scored.prediction,
         }
         self.timings = {"render_s": render_s, "score_s": score_s}
         return {k: v.copy() for k, v in self._obs.items()}, info
@@ -250,7 +234,7 @@ class PushEnv(gym.Env):
     def _execute(self, push: Push) -> PushTrace:
         """Approach from above, push, lift, park the pusher, settle the heap."""
         start, end, tip = self.push_path(push)
-        model, data, mocap = self.scene.model, self.data, self.scene.pusher_mocap
+        model, data, mocap = self.scene.model, self.data, self.pusher
         centre_z = tip + PUSHER_HALF_LENGTH_M
         step_m = self.cfg.push_speed_m_s * model.opt.timestep
         high = centre_z + self.cfg.approach_height_m
@@ -269,7 +253,7 @@ class PushEnv(gym.Env):
             steps += n
         data.mocap_pos[mocap] = PUSHER_PARK_M
         settled_steps, _ = physics.settle(
-            self.scene, data, self.active, self.worker.params, self.worker.params.final_max_steps
+            self.scene, data, self.active, self.sim.params, self.sim.params.final_max_steps
         )
         if not (np.all(np.isfinite(data.qpos)) and np.all(np.isfinite(data.qvel))):
             raise SimulationError(

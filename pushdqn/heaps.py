@@ -4,12 +4,13 @@
      "objects": [{"body": "hex_nut_2", "name": "hex_nut", "asset_hash": "...",
                   "position_m": [x, y, z], "quaternion_wxyz": [w, x, y, z]}, ...]}
 
-Loading places every object at its settled pose without simulating, so a heap renders the same
-depth image every time. Asset hashes are checked: a heap made with other meshes or another
-decomposition is refused, with what to do.
+Every object is a pose entry (datagen.poses), as in dataset scene files. Loading places every
+object at its settled pose without simulating, so a heap renders the same depth image every time.
+Asset hashes are checked: a heap made with other meshes or another decomposition is refused, with
+what to do.
 
 A heap of set S is loaded with the frozen copy of S's meshes, the object set `benchmark-S`
-committed beside the heaps (`datagen.objects.freeze_set`), not with S as the installed geometry
+committed beside the heaps (`datagen.frozen.freeze_set`), not with S as the installed geometry
 libraries build it today.
 """
 
@@ -19,10 +20,10 @@ import json
 from pathlib import Path
 
 import mujoco
-import numpy as np
 
 from common.files import write_text_atomic
-from datagen.scene import CompiledScene, pose_of
+from datagen.poses import PlacedPose, PoseError, pose_entry, resolve_poses
+from datagen.scene import CompiledScene
 
 FORMAT = "push-to-see-heap/1"
 FROZEN_PREFIX = "benchmark-"
@@ -38,20 +39,8 @@ class HeapError(ValueError):
 
 
 def heap_document(scene: CompiledScene, data: mujoco.MjData, active: list[int], **meta) -> dict:
-    objects = []
-    for index in active:
-        inst = scene.instances[index]
-        asset = scene.assets[inst.asset_index]
-        pos, quat = pose_of(scene, data, index)
-        objects.append(
-            {
-                "body": f"{asset.name}_{inst.copy}",
-                "name": asset.name,
-                "asset_hash": asset.asset_hash,
-                "position_m": [float(v) for v in pos],
-                "quaternion_wxyz": [float(v) for v in quat],
-            }
-        )
+    """The heap file of instances `active` in their current poses, with `meta` (task, seed...)."""
+    objects = [pose_entry(scene, data, index) for index in active]
     return {"format": FORMAT, **meta, "n_objects": len(objects), "objects": objects}
 
 
@@ -59,7 +48,7 @@ def save_heap(path: Path, document: dict) -> None:
     write_text_atomic(Path(path), json.dumps(document, indent=1) + "\n")
 
 
-def load_heap(path: Path, scene: CompiledScene) -> list[tuple[int, np.ndarray, np.ndarray]]:
+def load_heap(path: Path, scene: CompiledScene) -> list[PlacedPose]:
     """(instance index, position, quaternion) per object of the heap file, in file order."""
     path = Path(path)
     try:
@@ -75,24 +64,11 @@ def load_heap(path: Path, scene: CompiledScene) -> list[tuple[int, np.ndarray, n
         raise HeapError(
             f"{path} is not a heap file (format {doc.get('format')!r}, expected {FORMAT!r})"
         )
-    by_body = {
-        f"{scene.assets[inst.asset_index].name}_{inst.copy}": i
-        for i, inst in enumerate(scene.instances)
-    }
-    placed = []
-    for obj in doc["objects"]:
-        index = by_body.get(obj["body"])
-        if index is None:
-            raise HeapError(
-                f"{path}: object {obj['body']} is not in this object set; load the heap "
-                f"with the set it was made from ({doc.get('object_set')})"
-            )
-        asset = scene.assets[scene.instances[index].asset_index]
-        if asset.asset_hash != obj["asset_hash"]:
-            raise HeapError(
-                f"{path}: {obj['name']} has asset hash {asset.asset_hash[:12]}, the heap "
-                f"was made with {obj['asset_hash'][:12]}: other meshes or decomposition "
-                "settings. Decompose the set as the heap's maker did, or remake the heaps."
-            )
-        placed.append((index, np.array(obj["position_m"]), np.array(obj["quaternion_wxyz"])))
-    return placed
+    remedy = (
+        f"load the heap with the set it was made from ({doc.get('object_set')}), decomposed as "
+        "the heap's maker did, or remake the heaps (scripts/make_benchmark_heaps.py)"
+    )
+    try:
+        return resolve_poses(scene, doc["objects"], str(path), remedy)
+    except PoseError as exc:
+        raise HeapError(str(exc)) from None

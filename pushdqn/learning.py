@@ -118,9 +118,9 @@ def learning_summary(iterations: list[dict], episodes: list[dict], window: int =
 def plot_learning(summary: dict, path: Path) -> None:
     """Two panels over training: the share of pushes that changed nothing and the mean change
     of M per push, greedy against exploratory."""
-    from maskrg.plots import plt, save_figure
+    from common.figures import save_figure, subplots
 
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    fig, axes = subplots(1, 2, figsize=(11, 4))
     mids = [np.mean(w["iterations"]) for w in summary["windows"]]
     for kind, style in (("greedy", "-o"), ("explored", "--s")):
         for ax, key in zip(axes, ("no_change_rate", "mean_delta_m"), strict=True):

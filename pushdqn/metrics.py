@@ -20,10 +20,15 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterable, Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
 
+if TYPE_CHECKING:  # for the annotation only: the statistics need no torch
+    from maskrg.scorer import SegScore
+
 Z95 = 1.959963984540054  # two-sided 95 % quantile of the standard normal
+RECALL_IOU = 0.85  # Fig. 5 reports mean recall at IoU 0.85 whatever the condition
 
 # summary curve name -> step key it is read from
 CURVES = {"mar85": "recall_85", "false_negatives": "n_false_neg", "score": "score"}
@@ -31,6 +36,13 @@ CURVES = {"mar85": "recall_85", "false_negatives": "n_false_neg", "score": "scor
 SWEEP_THRESHOLDS = (0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8)
 # interval bounds a curve cannot leave (the normal approximation would)
 CURVE_BOUNDS = {"mar85": (0.0, 1.0), "false_negatives": (0.0, math.inf), "score": (-math.inf, 1.0)}
+
+
+def recall_at(score: SegScore, iou: float = RECALL_IOU) -> float:
+    """Objects matched with IoU above `iou`, over all objects dropped (the benchmark's mAR), from
+    a maskrg.scorer.SegScore (its n_objects and per-object match IoUs): a step's recall_85."""
+    n = int(score.n_objects)
+    return sum(v > iou for v in score.ious) / n if n else 1.0
 
 
 def wilson_interval(p_hat: float, n: int, z: float = Z95) -> tuple[float, float]:

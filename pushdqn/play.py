@@ -1,28 +1,34 @@
-"""Play a policy on a heap and look at it: a rerun recording and a before/after figure.
+"""Play a policy on a heap and look at it: a rerun recording and a before/after figure; and the
+benchmark's way of looking at its episodes (a recording and the Fig. 4 strip frames).
 
 The recording has, per push: the colour and height heightmaps with the push drawn as an arrow,
 the camera depth with the scorer's masks (matched detections coloured, missed objects red) and
 M, n_true and the false negatives as time series. `before_after.png` shows the first and the
-last state side by side, like the paper's Fig. 1.
+last state side by side, like the paper's Fig. 1. The masks are the prediction the environment
+returns in `info["prediction"]`; without one (a scorer with no masks) only the ground truth is
+drawn.
 """
 
 from __future__ import annotations
 
 import json
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-import matplotlib
+import numpy as np
+import rerun as rr
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-import rerun as rr  # noqa: E402
+from common.figures import save_figure, subplots
+from common.files import atomic_path
+from maskrg.inference import Prediction
+from maskrg.overlay import overlay_rgb
+from pushdqn.actions import Policy, Push
+from pushdqn.env import PushEnv
+from pushdqn.report import StripFrame
+from pushdqn.scene_score import SceneScore
 
-from maskrg.inference import Prediction  # noqa: E402
-from maskrg.overlay import overlay_rgb  # noqa: E402
-from pushdqn.actions import Policy, Push  # noqa: E402
-from pushdqn.env import PushEnv  # noqa: E402
+STRIP_SIDE_PX = 256  # strip frames are downscaled to this side
 
 
 @dataclass
@@ -31,7 +37,12 @@ class Snapshot:
     depth_m: np.ndarray
     instance_ids: np.ndarray
     prediction: Prediction | None
-    score: object  # SegScore (or any object with score, n_true, n_false_neg, gt_ids, matches)
+    score: SceneScore  # SegScore; gt_ids and matches, when it has them, colour the masks
+
+    @classmethod
+    def of(cls, step: int, env: PushEnv, info: dict) -> Snapshot:
+        """The state the environment just returned `info` of."""
+        return cls(step, info["depth_m"], info["instance_ids"], info["prediction"], env.last_score)
 
 
 def overlay(snap: Snapshot) -> np.ndarray:
@@ -74,7 +85,7 @@ def log_step(
 
 
 def before_after(first: Snapshot, last: Snapshot, path: Path, title: str) -> None:
-    fig, axes = plt.subplots(1, 2, figsize=(10, 5.4))
+    fig, axes = subplots(1, 2, figsize=(10, 5.4))
     for ax, snap, label in (
         (axes[0], first, "before"),
         (axes[1], last, f"after {last.step} pushes"),
@@ -86,8 +97,7 @@ def before_after(first: Snapshot, last: Snapshot, path: Path, title: str) -> Non
             f"{label}: M = {s.score:.3f}, {s.n_true} found, {s.n_false_neg} missed", fontsize=10
         )
     fig.suptitle(title, fontsize=11)
-    fig.savefig(path, dpi=110, bbox_inches="tight")
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 def play(
@@ -97,18 +107,16 @@ def play(
     heap: Path | None = None,
     seed: int = 0,
     max_pushes: int | None = None,
-    last_prediction=lambda: None,
 ) -> list[dict]:
     """Run one episode of `policy` (on `heap`, or a random heap from `seed`) and write
-    recording.rrd, before_after.png and episode.jsonl into out_dir. `last_prediction` returns
-    the scorer's latest Prediction (for the masks); without it only the ground truth is drawn."""
+    recording.rrd, before_after.png and episode.jsonl into out_dir."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(seed)
     rec = rr.RecordingStream("push-to-see-play", recording_id=f"{policy.name}-{seed}")
     rec.save(out_dir / "recording.rrd")
     obs, info = env.reset(seed=seed, options={"heap": heap} if heap else None)
-    snap = Snapshot(0, info["depth_m"], info["instance_ids"], last_prediction(), env.last_score)
+    snap = Snapshot.of(0, env, info)
     first = snap
     log_step(rec, env, obs, snap, None)
     records = [
@@ -123,9 +131,7 @@ def play(
     for step in range(1, limit + 1):
         push = policy.act(obs, rng)
         obs, reward, terminated, truncated, info = env.step(push.as_array())
-        snap = Snapshot(
-            step, info["depth_m"], info["instance_ids"], last_prediction(), env.last_score
-        )
+        snap = Snapshot.of(step, env, info)
         log_step(rec, env, obs, snap, push)
         records.append(
             {
@@ -147,3 +153,75 @@ def play(
     before_after(first, snap, out_dir / "before_after.png", title)
     (out_dir / "episode.jsonl").write_text("".join(json.dumps(r) + "\n" for r in records))
     return records
+
+
+class EpisodeRecorder:
+    """Watches a benchmark episode (pushdqn.eval_episode.run_episode's on_step): a rerun
+    recording at `recording`, and the strip frames after `strip_pushes` saved to `strip` (the
+    last state too, when the episode ended between them). Both optional."""
+
+    def __init__(
+        self,
+        env: PushEnv,
+        recording: Path | None = None,
+        strip: Path | None = None,
+        strip_pushes: Sequence[int] = (),
+    ) -> None:
+        self.env, self.strip = env, strip
+        self.strip_pushes = tuple(strip_pushes) if strip is not None else ()
+        self.frames: list[Snapshot] = []
+        self.last: Snapshot | None = None
+        self.rec = None
+        if recording is not None:
+            recording.parent.mkdir(parents=True, exist_ok=True)
+            self.rec = rr.RecordingStream("push-to-see-benchmark", recording_id=recording.stem)
+            self.rec.save(recording)
+
+    def __call__(self, push: int, obs: dict, info: dict, action: Push | None) -> None:
+        if self.rec is None and not self.strip_pushes:
+            return
+        snap = Snapshot.of(push, self.env, info)
+        if self.rec is not None:
+            log_step(self.rec, self.env, obs, snap, action)
+        if self.strip_pushes:
+            self.last = snap
+            if push in self.strip_pushes:
+                self.frames.append(snap)
+
+    def close(self) -> None:
+        if self.rec is not None:
+            self.rec.flush()
+            self.rec.disconnect()
+        if self.strip is not None and self.last is not None:  # last: set when keeping a strip
+            if not self.frames or self.frames[-1].step != self.last.step:
+                self.frames.append(self.last)  # the episode ended between strip pushes
+            save_strip(self.strip, self.frames)
+
+
+def save_strip(path: Path, snaps: list[Snapshot]) -> None:
+    """The strip frames as downscaled overlays with their push, M and false negatives (.npz)."""
+    import cv2
+
+    images = []
+    for snap in snaps:
+        rgb = (overlay(snap) * 255).astype(np.uint8)
+        images.append(cv2.resize(rgb, (STRIP_SIDE_PX, STRIP_SIDE_PX), interpolation=cv2.INTER_AREA))
+    with atomic_path(path) as tmp:
+        np.savez_compressed(
+            tmp,
+            images=np.stack(images),
+            pushes=np.array([s.step for s in snaps]),
+            scores=np.array([float(s.score.score) for s in snaps]),
+            false_negatives=np.array([int(s.score.n_false_neg) for s in snaps]),
+        )
+
+
+def load_strip(path: Path) -> list[StripFrame]:
+    """The frames save_strip wrote, for pushdqn.report.plot_strip."""
+    with np.load(path) as z:
+        return [
+            StripFrame(int(p), img, float(s), int(f))
+            for p, img, s, f in zip(
+                z["pushes"], z["images"], z["scores"], z["false_negatives"], strict=True
+            )
+        ]

@@ -7,7 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
-from maskrg.plots import moving_average, plt, save_figure
+from common.figures import save_figure, subplots
+from maskrg.plots import moving_average
 
 
 def plot_failure_curves(
@@ -19,7 +20,7 @@ def plot_failure_curves(
 ) -> None:
     """Moving averages (over `window` episodes) of per-episode failures (1.0 or 0.0) against the
     training iteration each episode ended at; one curve per entry, labelled by its key."""
-    fig, ax = plt.subplots(figsize=(7, 4))
+    fig, ax = subplots(figsize=(7, 4))
     for label, (iterations, failures) in curves.items():
         if len(iterations):
             ax.plot(iterations, moving_average(np.asarray(failures), window), lw=2, label=label)

@@ -12,16 +12,13 @@ import json
 from dataclasses import dataclass
 from pathlib import Path
 
-import matplotlib
+import numpy as np
+from matplotlib.ticker import MaxNLocator
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from matplotlib.ticker import MaxNLocator  # noqa: E402
-
-from common.files import atomic_path, write_text_atomic  # noqa: E402
-from pushdqn.config import CONDITIONS  # noqa: E402
-from pushdqn.eval_config import parse_cell  # noqa: E402
+from common.figures import save_figure, subplots
+from common.files import write_text_atomic
+from pushdqn.config import CONDITIONS
+from pushdqn.eval_config import parse_cell
 
 # The paper's own Table I figures that are in our notes: Task 1, Condition 2 only. The other
 # cells' figures are not in our notes; the table says so rather than guessing.
@@ -151,19 +148,8 @@ def write_table(summary: dict, out_dir: Path) -> None:
     write_text_atomic(out_dir / "table1.json", json.dumps(payload, indent=2) + "\n")
 
 
-def _save_figure(fig, path: Path) -> None:
-    """savefig atomically (matplotlib picks the format from the suffix); closes the figure so long
-    report runs do not pile up open figures."""
-    try:
-        with atomic_path(Path(path)) as tmp:
-            fig.savefig(tmp, dpi=110, bbox_inches="tight")
-    finally:
-        plt.close(fig)
-        tmp.unlink(missing_ok=True)
-
-
 def _plot_curve(by_policy: dict, cell: str, curve: str, ylabel: str, path: Path) -> None:
-    fig, ax = plt.subplots(figsize=(7, 4))
+    fig, ax = subplots(figsize=(7, 4))
     for s in by_policy.values():
         mean = np.asarray(s[curve]["mean"])
         ci = np.asarray(s[curve]["ci95"])
@@ -182,11 +168,11 @@ def _plot_curve(by_policy: dict, cell: str, curve: str, ylabel: str, path: Path)
     ax.xaxis.set_major_locator(MaxNLocator(integer=True))  # pushes are whole numbers
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
-    _save_figure(fig, path)
+    save_figure(fig, path)
 
 
 def _plot_sweep(by_policy: dict, cell: str, path: Path) -> None:
-    fig, ax = plt.subplots(figsize=(7, 4))
+    fig, ax = subplots(figsize=(7, 4))
     for s in by_policy.values():
         rows = s["sweep"]
         t = np.array([r["threshold"] for r in rows])
@@ -208,7 +194,7 @@ def _plot_sweep(by_policy: dict, cell: str, path: Path) -> None:
     )
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
-    _save_figure(fig, path)
+    save_figure(fig, path)
 
 
 def plot_curves(summary: dict, out_dir: Path) -> list[Path]:
@@ -258,7 +244,7 @@ def plot_strip(rows: list[tuple[str, list[StripFrame]]], path: Path, title: str)
     if not rows:
         raise ValueError("no rows to plot")
     n_cols = max(1, max(len(frames) for _, frames in rows))
-    fig, axes = plt.subplots(
+    fig, axes = subplots(
         len(rows), n_cols, figsize=(2.2 * n_cols + 0.6, 2.4 * len(rows)), squeeze=False
     )
     for axes_row, (label, frames) in zip(axes, rows, strict=True):
@@ -284,4 +270,4 @@ def plot_strip(rows: list[tuple[str, list[StripFrame]]], path: Path, title: str)
             fontsize=10,
         )
     fig.suptitle(title)
-    _save_figure(fig, path)
+    save_figure(fig, path)

@@ -32,8 +32,10 @@ class ScoredEnvSpec:
 def make_scored_env(assets: list[Any], datagen_cfg: Any, spec: ScoredEnvSpec) -> PushEnv:
     """A push environment over `assets` (datagen's ObjectAssets) with physics and rendering from
     `datagen_cfg`, scored by the Mask-RG of `spec`."""
+    from common.gl_and_torch import import_triton_before_gl
     from maskrg.scorer import Scorer
 
+    import_triton_before_gl()  # the environment renders; the scorer runs torch
     proposals = (spec.scorer_proposals, spec.scorer_proposals)
     scorer = Scorer(
         Path(spec.scorer_checkpoint),

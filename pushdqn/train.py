@@ -9,9 +9,9 @@ action's pixel only. Episodes: a random heap of 28-34 objects per episode (seede
 number); a heap whose initial M already exceeds the success threshold is skipped; success ends an
 episode, 30 pushes fail it.
 
-Run folder: checkpoints/last.pt (network, target, optimizer, replay index, the episode's MuJoCo
-state, every RNG), replay/states/, iterations.jsonl, episodes.jsonl, failure_rate.png (Fig. 3:
-moving average of the episode failure rate over 40 episodes).
+Run folder: checkpoints/last.pt (pushdqn.checkpoint: network, target, optimizer, replay index,
+the episode's MuJoCo state, every RNG), replay/states/, iterations.jsonl, episodes.jsonl,
+failure_rate.png (Fig. 3: moving average of the episode failure rate over 40 episodes).
 """
 
 from __future__ import annotations
@@ -27,11 +27,11 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from common.files import atomic_path
 from common.runlog import append_jsonl, cut_jsonl, read_jsonl
 from common.torch_runtime import autocast, resolve_device, resolve_precision, set_threads
 from pushdqn.actions import Push
 from pushdqn.baselines import RandomPush
+from pushdqn.checkpoint import load_checkpoint, save_checkpoint
 from pushdqn.config import PushDQNConfig
 from pushdqn.env import PushEnv
 from pushdqn.policy import PushQNet
@@ -131,11 +131,6 @@ def make_optimizer(net: PushQNet, cfg: PushDQNConfig) -> torch.optim.Optimizer:
     )
 
 
-def _save(path: Path, state: dict) -> None:
-    with atomic_path(path) as tmp:
-        torch.save(state, tmp)
-
-
 def train(
     env: PushEnv,
     run_dir: Path,
@@ -163,7 +158,7 @@ def train(
     rng = np.random.default_rng(np.random.SeedSequence([seed, 1]))
     iteration, episode, obs, state_id = 0, 0, None, None
     if ckpt.is_file():
-        state = torch.load(ckpt, map_location=device, weights_only=False)
+        state = load_checkpoint(ckpt, map_location=device)
         net.load_state_dict(state["net"])
         if target is not None:
             target.load_state_dict(state["target"])
@@ -180,7 +175,7 @@ def train(
     cut_jsonl(run_dir / EPISODES_LOG, iteration)
 
     def checkpoint() -> None:
-        _save(
+        save_checkpoint(
             ckpt,
             {
                 "net": net.state_dict(),

@@ -28,13 +28,14 @@ sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__)
 import numpy as np  # noqa: E402
 
 import datagen  # noqa: E402, F401  (GL backend before mujoco)
-from datagen import physics  # noqa: E402
-from datagen.generate import HeapWorker  # noqa: E402
-from datagen.objects import GEOMETRY_DISTRIBUTIONS, freeze_set, load_assets, load_set  # noqa: E402
+from datagen.frozen import GEOMETRY_DISTRIBUTIONS, freeze_set  # noqa: E402
+from datagen.object_sets import load_set  # noqa: E402
+from datagen.objects import load_assets  # noqa: E402
+from datagen.scene import CompiledScene  # noqa: E402
+from datagen.sim import HeapSim  # noqa: E402
 from pipelines import cache, runner  # noqa: E402
 from pipelines import config as config_mod  # noqa: E402
-from pipelines.evaluation import heap_objects_config  # noqa: E402
-from pipelines.stages import STAGES  # noqa: E402
+from pipelines.stages import STAGES, frozen_objects_config  # noqa: E402
 from pushdqn.heaps import frozen_set_name, heap_document, save_heap  # noqa: E402
 
 TASKS = {
@@ -45,9 +46,10 @@ TASKS = {
 MAX_ATTEMPTS = 20
 
 
-def choose(worker: HeapWorker, n_objects: int, n_types: int, rng: np.random.Generator) -> list[int]:
+def choose(
+    scene: CompiledScene, n_objects: int, n_types: int, rng: np.random.Generator
+) -> list[int]:
     """n_objects instances from n_types randomly chosen types, every chosen type at least once."""
-    scene = worker.scene
     types = sorted(rng.choice(len(scene.assets), size=n_types, replace=False).tolist())
     free = {k: scene.instances_of(k) for k in types}
     chosen = [free[k].pop(0) for k in types]
@@ -69,34 +71,31 @@ def make_task(
         versions = cache.package_versions(GEOMETRY_DISTRIBUTIONS)
         manifest = freeze_set(builtin, objects_dir, frozen_set_name(set_name), versions)
         print(f"froze {manifest}")
-    plan = runner.run_stage(STAGES, heap_objects_config(cfg, set_name), "objects")
-    worker = HeapWorker(load_assets(plan[-1].run_dir), cfg.datagen, seed=0)
+    plan = runner.run_stage(STAGES, frozen_objects_config(cfg, set_name), "objects")
+    sim = HeapSim(load_assets(plan[-1].run_dir), cfg.datagen)
     try:
         for i in range(heaps):
             for attempt in range(MAX_ATTEMPTS):
                 rng = np.random.default_rng(np.random.SeedSequence([task, i, attempt]))
-                chosen = choose(worker, n_objects, n_types, rng)
-                result = physics.drop_and_settle(
-                    worker.scene, worker.data, chosen, worker.params, rng
-                )
-                if result.ok:
+                chosen = choose(sim.scene, n_objects, n_types, rng)
+                if sim.drop(chosen, rng).ok:
                     break
             else:
                 raise SystemExit(f"task {task} heap {i}: no stable heap in {MAX_ATTEMPTS} attempts")
             doc = heap_document(
-                worker.scene,
-                worker.data,
-                list(result.instances),
+                sim.scene,
+                sim.data,
+                sim.active,
                 task=task,
                 object_set=set_name,
                 seed=[task, i, attempt],
-                types=len({worker.scene.instances[k].asset_index for k in result.instances}),
+                types=len({sim.scene.instances[k].asset_index for k in sim.active}),
             )
             path = out / f"task{task}" / f"heap_{i:02d}.json"
             save_heap(path, doc)
             print(f"{path}: {doc['n_objects']} objects of {doc['types']} types (attempt {attempt})")
     finally:
-        worker.close()
+        sim.close()
 
 
 def main() -> None:

@@ -8,9 +8,12 @@ from pathlib import Path
 import pytest
 
 import datagen  # noqa: F401  (chooses the GL backend before anything imports mujoco)
-import pipelines  # noqa: F401  (imports triton before any GL context: see pipelines/__init__.py)
-from datagen import objects
+from common.gl_and_torch import import_triton_before_gl
+from datagen import object_sets, objects
 from datagen.config import DatagenConfig, ObjectsConfig
+
+# The session renders and runs torch in one process (see common/gl_and_torch.py).
+import_triton_before_gl()
 
 
 @pytest.fixture(scope="session")
@@ -18,7 +21,7 @@ def blocks_run(tmp_path_factory) -> Path:
     """An objects-stage output folder for the built-in `blocks` set."""
     root = tmp_path_factory.mktemp("blocks")
     cfg = ObjectsConfig(set="blocks")
-    obj_set = objects.load_set("blocks", root / "objects")
+    obj_set = object_sets.load_set("blocks", root / "objects")
     objects.decompose_set(
         obj_set,
         objects.DecompositionParams.from_config(cfg),
@@ -43,7 +46,7 @@ def frozen_blocks_run(tmp_path_factory) -> Path:
     from (data/benchmark/objects/benchmark-blocks): the geometry the heaps were made with,
     whatever the installed geometry libraries build today."""
     root = tmp_path_factory.mktemp("frozen_blocks")
-    obj_set = objects.load_set("benchmark-blocks", BENCHMARK_OBJECTS)
+    obj_set = object_sets.load_set("benchmark-blocks", BENCHMARK_OBJECTS)
     params = objects.DecompositionParams.from_config(ObjectsConfig())
     objects.decompose_set(obj_set, params, root / "cache", root / "run", workers=1)
     return root / "run"
@@ -75,7 +78,6 @@ def maskrg_dataset_overrides(root: Path) -> list[str]:
     return [
         f"run_root={root / 'runs'}",
         f"cache_root={root / 'cache'}",
-        "objects.set=blocks",
         "datagen.objects=blocks",
         "datagen.scenes=16",
         "datagen.image_size=128",

@@ -63,7 +63,6 @@ def make_registry(delay_s: float = 0.0) -> runner.StageRegistry:
                 description="test stage: N items, one file each",
                 entry=entry,
                 config_keys=("seed",),
-                code_packages=(),
             )
         ]
     )

@@ -16,10 +16,13 @@ import numpy as np
 import pytest
 
 from maskrg.inference import Prediction
-from maskrg.scorer import segmentation_score
-from pushdqn.benchmark import BenchmarkError, evaluate, plan, policy_spec
+from maskrg.scorer import ScoredScene, segmentation_score
+from pushdqn.benchmark import evaluate
 from pushdqn.config import CONDITIONS
+from pushdqn.errors import BenchmarkError, CheckpointError
 from pushdqn.eval_config import PushDQNEvalConfig
+from pushdqn.eval_plan import plan
+from pushdqn.eval_policies import policy_spec
 from pushdqn.heaps import heap_document, save_heap
 from tests.conftest import tiny_datagen_config, untrained_maskrg_checkpoint
 
@@ -35,8 +38,6 @@ def _isolated(instance_ids: np.ndarray, i: int) -> bool:
 
 
 class OracleScorer:
-    last_prediction = None
-
     def __call__(self, depth_m, instance_ids, n_objects):
         ids = [i for i in np.unique(instance_ids) if i and _isolated(instance_ids, i)]
         masks = (
@@ -44,10 +45,11 @@ class OracleScorer:
             if ids
             else np.zeros((0, *depth_m.shape), bool)
         )
-        self.last_prediction = Prediction(
+        prediction = Prediction(
             np.full(len(ids), 0.99, np.float32), np.zeros((len(ids), 4), np.float32), masks
         )
-        return segmentation_score(self.last_prediction, instance_ids, n_objects, 0.5, 0.5)
+        score = segmentation_score(prediction, instance_ids, n_objects, 0.5, 0.5)
+        return ScoredScene(score, prediction)
 
 
 @dataclass(frozen=True)
@@ -232,7 +234,7 @@ def test_an_unstable_push_fails_the_episode_and_the_benchmark_goes_on(
 def test_recall_at_085_counts_matches_above_the_iou_over_all_objects():
     from types import SimpleNamespace
 
-    from pushdqn.benchmark import recall_at
+    from pushdqn.metrics import recall_at
 
     # Matched at the condition's IoU (0.80 in Condition 1): only the 0.90 match counts at 0.85.
     assert recall_at(SimpleNamespace(n_objects=4, ious=(0.82, 0.90, 0.0))) == 0.25
@@ -255,12 +257,12 @@ def _episode(out: Path, slug: str, episode: int) -> dict:
 def test_a_deterministic_dqn_policy_runs_once_per_heap(heaps_dir, frozen_blocks_run, tmp_path):
     import torch
 
+    from pushdqn.checkpoint import save_checkpoint
     from pushdqn.policy import PushQNet
 
     torch.manual_seed(0)
     ckpt = tmp_path / "run" / "checkpoints" / "last.pt"
-    ckpt.parent.mkdir(parents=True)
-    torch.save({"net": PushQNet("light").state_dict(), "trunk": "light", "iteration": 0}, ckpt)
+    save_checkpoint(ckpt, {"net": PushQNet("light").state_dict(), "trunk": "light", "iteration": 0})
     cfg = _cfg(heaps_dir, policies=(f"dqn:{ckpt}",), cells=("task1:2",), episodes=5, max_pushes=2)
     (spec,) = [policy_spec(p) for p in cfg.policies]
     jobs, copies = plan(cfg, [spec], 0)
@@ -298,12 +300,12 @@ def test_bad_policies_and_missing_heaps_are_explained(tmp_path):
         policy_spec("greedy")
     with pytest.raises(BenchmarkError, match="needs a trained Q-network"):
         policy_spec("dqn")
-    with pytest.raises(BenchmarkError, match="no Q-network checkpoint"):
+    with pytest.raises(CheckpointError, match="no Q-network checkpoint"):
         policy_spec(f"dqn:{tmp_path / 'none.pt'}")
     import torch
 
     torch.save({"model": {}, "format": "maskrg-checkpoint/1"}, tmp_path / "maskrg.pt")
-    with pytest.raises(BenchmarkError, match="not a train-pushdqn checkpoint"):
+    with pytest.raises(CheckpointError, match="not a train-pushdqn checkpoint"):
         policy_spec(f"dqn:{tmp_path / 'maskrg.pt'}")
     cfg = replace(_cfg(tmp_path), heaps_dir=str(tmp_path / "nowhere"))
     with pytest.raises(BenchmarkError, match="make_benchmark_heaps"):
@@ -384,9 +386,9 @@ def test_play_scores_as_the_benchmark_does(heaps_dir, tmp_path, monkeypatch):
 
     seen = {}
 
-    def fake_play(env, policy, out_dir, heap, seed, max_pushes, last_prediction):
-        seen["env"], seen["prediction"] = env, last_prediction
+    def fake_play(env, policy, out_dir, heap, seed, max_pushes):
         obs, info = env.reset(options={"heap": heap})
+        seen["env"], seen["prediction"] = env, info["prediction"]
         row = {"score": info["score"], "n_false_neg": info["n_false_neg"]}
         return [row]
 
@@ -405,4 +407,4 @@ def test_play_scores_as_the_benchmark_does(heaps_dir, tmp_path, monkeypatch):
     assert scorer.model.rpn._post_nms_top_n["testing"] == 123
     assert str(scorer.device) == "cpu"
     assert seen["env"].scene.camera.width == int(scorer.meta["native_size"]) == 64
-    assert seen["prediction"]() is scorer.last_prediction is not None
+    assert isinstance(seen["prediction"], Prediction)  # the masks to draw travel in info

@@ -19,18 +19,16 @@ from pycocotools.coco import COCO
 from pycocotools.cocoeval import COCOeval
 
 from datagen.coco import (
-    CATEGORY,
-    CocoError,
     InstanceAnnotation,
-    _rle_run_lengths,
     annotate_instances,
     annotation_entry,
     build_coco,
+    decode_mask,
     image_entry,
     merge_coco,
-    validate_coco,
     write_json_atomic,
 )
+from datagen.coco_rules import CATEGORY, CocoError, _rle_run_lengths, validate_coco
 
 # ------------------------------------------------------------------------------ scenes
 
@@ -158,6 +156,14 @@ def test_annotations_round_trip_through_pycocotools(tmp_path: Path) -> None:
         assert (ann["category_id"], ann["iscrowd"]) == (1, 0)
     assert coco.loadCats(coco.getCatIds()) == [CATEGORY]
     assert loaded[0]["visible_fraction"] < 1.0  # the bracket is partly covered
+
+
+def test_decode_mask_inverts_annotate_instances() -> None:
+    label, names, _ = _paint(SCENE_A)
+    for ann in annotate_instances(label, names):
+        mask = decode_mask(ann.rle)
+        assert mask.dtype == bool
+        np.testing.assert_array_equal(mask, label == ann.instance_id)
 
 
 def test_visible_fraction_unknown_becomes_null() -> None:

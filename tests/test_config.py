@@ -235,3 +235,17 @@ def test_to_toml_of_some_keys():
     assert set(data) == {"seed", "datagen"}
     assert data["datagen"]["scenes"] == 20
     assert "# number of scenes in the dataset" in to_toml(cfg, ("datagen",))
+
+
+def test_the_object_set_is_named_by_its_consumers_only(tmp_path):
+    # One key per consumer: a user's objects.set would be overwritten by the stage graph for
+    # every consumer, so it is refused with the keys to use instead.
+    with pytest.raises(ConfigError, match="not a setting.*datagen.objects.*pushdqn.objects"):
+        load_config("smoke", overrides=["objects.set=blocks"])
+    path = tmp_path / "objects.toml"
+    path.write_text('[objects]\nset = "blocks"\n')
+    with pytest.raises(ConfigError, match="objects.set' in config file"):
+        load_config("smoke", [path])
+    # `pipelines run objects` decomposes the dataset's set.
+    assert load_config("smoke", overrides=["datagen.objects=blocks"]).objects.set == "blocks"
+    assert "set =" not in to_toml(load_config("smoke"), ["objects"])

@@ -19,8 +19,9 @@ from pycocotools.coco import COCO
 from pycocotools.cocoeval import COCOeval
 
 from datagen import coco, physics, writer
-from datagen.generate import HeapWorker, scene_rng
+from datagen.generate import HeapWorker
 from datagen.scene import pose_of
+from datagen.sim import scene_rng
 from pipelines import config as config_mod
 from pipelines import runner
 from pipelines.stages import STAGES
@@ -157,7 +158,6 @@ def _config(tmp_path: Path, **datagen):
     overrides = [
         f"run_root={tmp_path / 'runs'}",
         f"cache_root={tmp_path / 'cache'}",
-        "objects.set=blocks",
         "datagen.objects=blocks",
         "datagen.scenes=6",
         "datagen.image_size=96",
@@ -315,3 +315,121 @@ def test_unoccluded_silhouette_matches_a_render_of_the_object_alone(worker, body
     index = _instance_of(worker, body.rsplit("_", 1)[0])
     rendered = np.count_nonzero(frame.instance_ids == 1)
     assert silhouette_area(worker.scene, worker.data, index) == pytest.approx(rendered, rel=0.03)
+
+
+# --------------------------------------------------------------------------- the simulator core
+
+
+def test_pose_entries_round_trip_through_the_resolver(worker):
+    from datagen.poses import resolve_poses
+
+    worker.random_heap(seed=0, index=2)
+    heap, entries = list(worker.active), worker.poses()
+    assert [e["body"] for e in entries] == [worker.scene.instances[i].body for i in heap]
+    placed = resolve_poses(worker.scene, entries, "test record", "no fix needed")
+    assert [p.index for p in placed] == heap
+    worker.place(placed)
+    assert worker.active == heap
+    assert worker.poses() == entries  # placing a record reproduces it exactly
+
+
+def test_the_resolver_refuses_other_objects_and_other_meshes(worker):
+    from datagen.poses import PoseError, pose_entry, resolve_poses
+
+    entry = pose_entry(worker.scene, worker.data, _instance_of(worker, "cube"))
+    with pytest.raises(PoseError, match="^rec: object teapot_0 is not in this object set; fix it"):
+        resolve_poses(worker.scene, [{**entry, "body": "teapot_0"}], "rec", "fix it")
+    with pytest.raises(PoseError, match="cube has asset hash .* made with 000000000000.*; fix it"):
+        resolve_poses(worker.scene, [{**entry, "asset_hash": "0" * 64}], "rec", "fix it")
+    with pytest.raises(PoseError, match="entry 0 has no position_m"):
+        resolve_poses(worker.scene, [{"body": "cube_0", "quaternion_wxyz": [1, 0, 0, 0]}], "r", "")
+
+
+def test_scene_file_objects_keep_their_key_order(worker, tmp_path):
+    # The pose entry is shared with heap files (body first); scene files list name first. Their
+    # bytes must not change: datasets are compared byte for byte across runs and resumes.
+    record, frame = worker.make_scene(0)
+    names = {o["instance_id"]: o["name"] for o in record.objects}
+    anns = coco.annotate_instances(frame.instance_ids, names)
+    dataset = tmp_path / "dataset"
+    for sub in ("depth", "scenes"):
+        (dataset / sub).mkdir(parents=True)
+    writer.write_scene(dataset, record, frame, anns, worker.cfg)
+    scene = json.loads((dataset / "scenes" / "000000.json").read_text())
+    assert list(scene["objects"][0]) == [
+        "instance_id",
+        "name",
+        "body",
+        "asset_hash",
+        "position_m",
+        "quaternion_wxyz",
+        "unoccluded_pixels",
+        "visible_pixels",
+        "visible_fraction",
+    ]
+
+
+def test_capture_labels_the_heap_in_its_order(worker):
+    from datagen.sim import relabel
+
+    table = np.array([[0, 1, 2], [3, 4, 4]])  # renderer labels: instance index + 1
+    np.testing.assert_array_equal(relabel(table, 4, [3, 0], [1, 2]), [[0, 2, 0], [0, 1, 1]])
+    worker.random_heap(seed=0, index=1)
+    frame = worker.capture(rgb=False)
+    assert set(np.unique(frame.instance_ids)) <= set(range(len(worker.active) + 1))
+    raw = worker.renderer.capture(worker.data).instance_ids
+    for k, index in enumerate(worker.active):
+        np.testing.assert_array_equal(frame.instance_ids == k + 1, raw == index + 1)
+
+
+def test_the_scene_has_only_objects_unless_extended(blocks_assets):
+    import mujoco
+
+    from datagen.scene import compile_scene
+    from datagen.sim import camera_of
+
+    cfg = tiny_datagen_config()
+
+    def compile_(extend=None):
+        return compile_scene(
+            blocks_assets, camera_of(cfg), cfg.workspace_size_m, cfg.timestep_s, extend=extend
+        )
+
+    plain = compile_()
+    assert plain.model.nbody == 1 + len(plain.instances)  # the world and the objects, nothing else
+    assert plain.model.nmocap == 0
+
+    def add_probe(spec):
+        probe = spec.worldbody.add_body()
+        probe.name = "probe"
+        probe.add_geom().size = [0.01, 0.0, 0.0]
+
+    extended = compile_(add_probe)
+    assert extended.model.nbody == plain.model.nbody + 1
+    assert [i.body for i in extended.instances] == [i.body for i in plain.instances]
+    probe = mujoco.mj_name2id(extended.model, mujoco.mjtObj.mjOBJ_BODY, "probe")
+    probe_geoms = np.flatnonzero(extended.model.geom_bodyid == probe)
+    assert probe_geoms.size == 1 and extended.geom_to_instance[probe_geoms[0]] == 0
+
+
+@pytest.mark.skipif(bool(os.environ.get("DISPLAY")), reason="GLFW may work with a display")
+def test_a_renderer_after_a_late_backend_choice_says_why():
+    # MuJoCo reads MUJOCO_GL when it is imported: choosing the backend afterwards is too late
+    # (datagen/gl.py), and the error says so instead of blaming the GL packages.
+    script = (
+        "import mujoco, datagen\n"
+        "from datagen.errors import RenderError\n"
+        "from datagen.render import SceneRenderer\n"
+        "from datagen.scene import CameraSpec, compile_scene\n"
+        "scene = compile_scene([], CameraSpec(0.7, 45.0, 32, 32), 0.4, 0.002)\n"
+        "try:\n"
+        "    SceneRenderer(scene)\n"
+        "except RenderError as exc:\n"
+        "    print(exc)\n"
+    )
+    env = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "PYOPENGL_PLATFORM")}
+    out = subprocess.run(
+        [sys.executable, "-c", script], env=env, capture_output=True, text=True, timeout=120
+    )
+    assert "mujoco was imported before MUJOCO_GL" in out.stdout, out.stdout + out.stderr
+    assert "Import datagen before anything imports mujoco" in out.stdout

@@ -16,7 +16,9 @@ from tests.conftest import tiny_datagen_config
 
 
 def _no_score(depth_m, instance_ids, n_objects):
-    return SimpleNamespace(score=0.0, n_true=0, n_false_neg=n_objects)
+    # A pushdqn.scene_score.ScoreFn with no detections and no masks to draw.
+    score = SimpleNamespace(score=0.0, n_true=0, n_false_neg=n_objects)
+    return SimpleNamespace(score=score, prediction=None)
 
 
 @pytest.fixture(scope="module")
@@ -104,3 +106,21 @@ def test_an_episode_restored_from_its_state_continues_identically(env):
     assert np.array_equal(restored["height_m"], obs["height_m"])
     second = env.step(push)[0]["height_m"]
     assert np.array_equal(first, second)
+
+
+def test_the_pusher_is_pushdqns_body_never_an_object_and_never_drawn(env, blocks_assets):
+    from datagen.scene import compile_scene
+    from datagen.sim import camera_of
+    from pushdqn.pusher import PUSHER_BODY, PUSHER_GROUP, pusher_mocap
+
+    model = env.scene.model
+    body = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, PUSHER_BODY)
+    assert env.pusher == pusher_mocap(model) == model.body_mocapid[body] >= 0
+    assert PUSHER_BODY not in {inst.body for inst in env.scene.instances}
+    tip = np.flatnonzero(model.geom_bodyid == body)
+    assert tip.size == 1 and env.scene.geom_to_instance[tip[0]] == 0
+    assert model.geom_group[tip[0]] == PUSHER_GROUP > 2  # MuJoCo draws groups 0-2 only
+    cfg = tiny_datagen_config()
+    plain = compile_scene(blocks_assets, camera_of(cfg), cfg.workspace_size_m, cfg.timestep_s)
+    with pytest.raises(ValueError, match="extend=pushdqn.pusher.add_pusher"):
+        pusher_mocap(plain.model)

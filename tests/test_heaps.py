@@ -14,9 +14,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from datagen import objects, shapes
+from datagen import object_sets, objects, shapes
 from datagen.config import ObjectsConfig
 from datagen.errors import ObjectSetError
+from datagen.frozen import GEOMETRY_DISTRIBUTIONS, freeze_set, frozen_drift
 from datagen.generate import HeapWorker
 from pipelines import cache
 from pushdqn.heaps import HeapError, frozen_set_name, load_heap
@@ -29,10 +30,10 @@ def _heap_files() -> list[Path]:
     return sorted(BENCHMARK.glob("**/task*/heap_*.json"))
 
 
-def _frozen_sets() -> list[objects.ObjectSet]:
+def _frozen_sets() -> list[object_sets.ObjectSet]:
     return [
-        objects.load_set(manifest.parent.name, BENCHMARK_OBJECTS)
-        for manifest in sorted(BENCHMARK_OBJECTS.glob(f"*/{objects.MANIFEST}"))
+        object_sets.load_set(manifest.parent.name, BENCHMARK_OBJECTS)
+        for manifest in sorted(BENCHMARK_OBJECTS.glob(f"*/{object_sets.MANIFEST}"))
     ]
 
 
@@ -57,10 +58,10 @@ def test_every_heap_is_made_of_its_frozen_meshes():
 
 
 def test_the_procedural_sets_still_build_the_frozen_meshes(tmp_path):
-    drift = {s.name: objects.frozen_drift(s, tmp_path) for s in _frozen_sets()}
+    drift = {s.name: frozen_drift(s, tmp_path) for s in _frozen_sets()}
     drift = {name: changed for name, changed in drift.items() if changed}
     if drift:
-        installed = cache.package_versions(objects.GEOMETRY_DISTRIBUTIONS)
+        installed = cache.package_versions(GEOMETRY_DISTRIBUTIONS)
         made_with = json.loads(
             (BENCHMARK_OBJECTS / next(iter(drift)) / "manifest.json").read_text()
         )
@@ -77,8 +78,8 @@ def test_the_procedural_sets_still_build_the_frozen_meshes(tmp_path):
 def test_a_changed_shape_is_named_and_the_heaps_still_load(monkeypatch, tmp_path, worker):
     # What a geometry library upgrade does to the procedural cylinders, simulated (on top of
     # whatever the installed libraries already changed, which the test above reports).
-    frozen = objects.load_set("benchmark-blocks", BENCHMARK_OBJECTS)
-    before = {d.split()[0] for d in objects.frozen_drift(frozen, tmp_path)}
+    frozen = object_sets.load_set("benchmark-blocks", BENCHMARK_OBJECTS)
+    before = {d.split()[0] for d in frozen_drift(frozen, tmp_path)}
     real = shapes.build_shape
 
     def retessellated(set_name, shape):
@@ -88,22 +89,24 @@ def test_a_changed_shape_is_named_and_the_heaps_still_load(monkeypatch, tmp_path
         return mesh
 
     monkeypatch.setattr(shapes, "build_shape", retessellated)
-    drift = {d.split()[0] for d in objects.frozen_drift(frozen, tmp_path)}
+    drift = {d.split()[0] for d in frozen_drift(frozen, tmp_path)}
     assert drift == before | {"cylinder_short", "cylinder_tall"}
     load_heap(BENCHMARK / "task2" / "heap_00.json", worker.scene)  # the frozen copies: unchanged
 
 
 def test_freezing_keeps_every_mesh_exactly(tmp_path):
-    builtin = objects.load_set("blocks", tmp_path)
-    objects.freeze_set(builtin, tmp_path / "frozen", "frozen-blocks", {"manifold3d": "x"})
-    frozen = objects.load_set("frozen-blocks", tmp_path / "frozen")
+    builtin = object_sets.load_set("blocks", tmp_path)
+    freeze_set(builtin, tmp_path / "frozen", "frozen-blocks", {"manifold3d": "x"})
+    frozen = object_sets.load_set("frozen-blocks", tmp_path / "frozen")
     assert [s.name for s in frozen.objects] == [s.name for s in builtin.objects]
-    manifest = json.loads((tmp_path / "frozen" / "frozen-blocks" / objects.MANIFEST).read_text())
+    manifest = json.loads(
+        (tmp_path / "frozen" / "frozen-blocks" / object_sets.MANIFEST).read_text()
+    )
     assert manifest["frozen_from"] == "blocks" and manifest["frozen_with"] == {"manifold3d": "x"}
     for a, b in zip(builtin.objects, frozen.objects, strict=True):
-        ma, mb = objects.load_mesh(builtin, a), objects.load_mesh(frozen, b)
+        ma, mb = object_sets.load_mesh(builtin, a), object_sets.load_mesh(frozen, b)
         assert np.array_equal(ma.vertices, mb.vertices) and np.array_equal(ma.faces, mb.faces)
-        assert objects.mesh_hash(mb) == b.mesh_sha256 == objects.mesh_hash(ma)
+        assert object_sets.mesh_hash(mb) == b.mesh_sha256 == object_sets.mesh_hash(ma)
         assert b.density_kg_m3 == a.density_kg_m3 and b.max_instances == a.max_instances
     # Its files are fingerprint inputs of the `objects` stage, like any imported set's.
     cfg = ObjectsConfig(set="frozen-blocks", objects_root=str(tmp_path / "frozen"))
@@ -113,19 +116,27 @@ def test_freezing_keeps_every_mesh_exactly(tmp_path):
     }
 
 
+@pytest.mark.parametrize("bad_name", ["blocks", "a b", "../up"])
+def test_a_frozen_set_needs_a_new_plain_name(tmp_path, bad_name):
+    builtin = object_sets.load_set("blocks", tmp_path)
+    with pytest.raises(ObjectSetError, match="bad frozen set name"):
+        freeze_set(builtin, tmp_path / "frozen", bad_name, {})
+    assert not (tmp_path / "frozen").exists()
+
+
 def test_an_edited_frozen_mesh_is_refused(tmp_path):
     shutil.copytree(BENCHMARK_OBJECTS / "benchmark-blocks", tmp_path / "benchmark-blocks")
-    frozen = objects.load_set("benchmark-blocks", tmp_path)
+    frozen = object_sets.load_set("benchmark-blocks", tmp_path)
     cube = next(s for s in frozen.objects if s.name == "cube")
     path = tmp_path / "benchmark-blocks" / cube.source
     with np.load(path) as data:
         vertices, faces = data["vertices"] * 1.01, data["faces"]
     np.savez_compressed(path, vertices=vertices, faces=faces)
     with pytest.raises(ObjectSetError, match="does not hold the geometry its manifest records"):
-        objects.load_mesh(frozen, cube)
+        object_sets.load_mesh(frozen, cube)
     path.unlink()
     with pytest.raises(ObjectSetError, match="git checkout"):
-        objects.load_mesh(frozen, cube)
+        object_sets.load_mesh(frozen, cube)
 
 
 @pytest.fixture(scope="module")

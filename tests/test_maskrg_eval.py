@@ -13,12 +13,16 @@ import pytest
 import torch
 from pycocotools import mask as mask_utils
 
+from maskrg import cocoeval
 from maskrg import evaluate as ev
 from maskrg.checkpoint import model_meta, save_checkpoint
 from maskrg.cocoeval import BACKENDS
 from maskrg.config import MaskRGEvalConfig, ModelConfig
 from maskrg.data import DepthCocoDataset, Preprocessing
+from maskrg.eval_report import fmt_stat
+from maskrg.matching import coco_greedy_assign, coco_greedy_match, ranking_iou
 from maskrg.model import build_model
+from maskrg.recall import iou_key, visible_bucket
 
 LOG = logging.getLogger("test_maskrg_eval")
 PREP = Preprocessing(0.45, 0.8)
@@ -101,7 +105,7 @@ def test_disagreement_is_reported(test_split, tmp_path, monkeypatch, caplog):
     """A disagreement is never hidden: forced by a negative tolerance, it is logged and reported."""
     anns = test_split.annotations[test_split.images[0]["id"]]
     results = [_entry(test_split.images[0]["id"], a["segmentation"], 0.9) for a in anns]
-    monkeypatch.setattr(ev.cocoeval, "AGREEMENT_TOLERANCE", -1.0)
+    monkeypatch.setattr(cocoeval, "AGREEMENT_TOLERANCE", -1.0)
     with caplog.at_level(logging.WARNING, logger=LOG.name):
         metrics = ev.evaluate_predictions(
             test_split, results, tmp_path, MaskRGEvalConfig(overlays=0), LOG
@@ -124,43 +128,44 @@ def test_no_detections_still_writes_the_report(test_split, tmp_path):
 
 def test_match_is_one_to_one():
     ious = np.array([[0.9, 0.0], [0.9, 0.0]])  # a duplicate of the first detection
-    assert ev.match(ious, np.array([0.9, 0.8]), 0.5, 0.0).tolist() == [True, False]
-    assert ev.assign(ious, np.array([0.9, 0.8]), 0.5, 0.0).tolist() == [0, -1]
+    assert coco_greedy_match(ious, np.array([0.9, 0.8]), 0.5, 0.0).tolist() == [True, False]
+    assert coco_greedy_assign(ious, np.array([0.9, 0.8]), 0.5, 0.0).tolist() == [0, -1]
 
 
 def test_match_respects_the_threshold():
     ious = np.array([[0.75, 0.6]])
-    assert ev.match(ious, np.array([1.0]), 0.5, 0.0).tolist() == [True, False]
-    assert ev.match(ious, np.array([1.0]), 0.75, 0.0).tolist() == [True, False]  # >=, as COCO
-    assert ev.match(ious, np.array([1.0]), 0.8, 0.0).tolist() == [False, False]
-    assert ev.match(np.array([[0.6]]), np.array([1.0]), 0.5, 0.0).tolist() == [True]
+    assert coco_greedy_match(ious, np.array([1.0]), 0.5, 0.0).tolist() == [True, False]
+    # >=, as COCO
+    assert coco_greedy_match(ious, np.array([1.0]), 0.75, 0.0).tolist() == [True, False]
+    assert coco_greedy_match(ious, np.array([1.0]), 0.8, 0.0).tolist() == [False, False]
+    assert coco_greedy_match(np.array([[0.6]]), np.array([1.0]), 0.5, 0.0).tolist() == [True]
 
 
 def test_match_goes_in_score_order():
     # A covers both objects, B only the first: who goes first decides whether both are found.
     ious = np.array([[0.8, 0.6], [0.7, 0.0]])
-    assert ev.match(ious, np.array([0.9, 0.1]), 0.5, 0.0).tolist() == [True, False]
-    assert ev.match(ious, np.array([0.1, 0.9]), 0.5, 0.0).tolist() == [True, True]
-    assert ev.assign(ious, np.array([0.1, 0.9]), 0.5, 0.0).tolist() == [1, 0]
+    assert coco_greedy_match(ious, np.array([0.9, 0.1]), 0.5, 0.0).tolist() == [True, False]
+    assert coco_greedy_match(ious, np.array([0.1, 0.9]), 0.5, 0.0).tolist() == [True, True]
+    assert coco_greedy_assign(ious, np.array([0.1, 0.9]), 0.5, 0.0).tolist() == [1, 0]
 
 
 def test_match_respects_min_score():
     ious = np.array([[0.9, 0.0], [0.0, 0.9]])
     scores = np.array([0.8, 0.2])
-    assert ev.match(ious, scores, 0.5, 0.3).tolist() == [True, False]
-    assert ev.match(ious, scores, 0.5, 0.2).tolist() == [True, True]
-    assert ev.match(ious, scores, 0.5, 0.9).tolist() == [False, False]
+    assert coco_greedy_match(ious, scores, 0.5, 0.3).tolist() == [True, False]
+    assert coco_greedy_match(ious, scores, 0.5, 0.2).tolist() == [True, True]
+    assert coco_greedy_match(ious, scores, 0.5, 0.9).tolist() == [False, False]
 
 
 def test_match_edge_cases():
-    assert ev.match(np.zeros((0, 3)), np.zeros(0), 0.5, 0.0).tolist() == [False] * 3
-    assert ev.match(np.zeros((2, 0)), np.ones(2), 0.5, 0.0).tolist() == []
+    assert coco_greedy_match(np.zeros((0, 3)), np.zeros(0), 0.5, 0.0).tolist() == [False] * 3
+    assert coco_greedy_match(np.zeros((2, 0)), np.ones(2), 0.5, 0.0).tolist() == []
     with pytest.raises(ValueError):
-        ev.match(np.zeros((2, 1)), np.ones(3), 0.5, 0.0)
+        coco_greedy_match(np.zeros((2, 1)), np.ones(3), 0.5, 0.0)
 
 
 def test_small_helpers():
-    assert [ev.visible_bucket(v) for v in (0.0, 0.2, 0.6, 0.79, 1.0, None)] == [
+    assert [visible_bucket(v) for v in (0.0, 0.2, 0.6, 0.79, 1.0, None)] == [
         "[0.0, 0.2)",
         "[0.2, 0.4)",
         "[0.6, 0.8)",
@@ -168,12 +173,12 @@ def test_small_helpers():
         "[0.8, 1.0]",
         "unknown",
     ]
-    assert ev.fmt_stat(-1.0) == "n/a" and ev.fmt_stat(0.5) == "0.500"
+    assert fmt_stat(-1.0) == "n/a" and fmt_stat(0.5) == "0.500"
     timing = ev.timing_summary([100.0, 1.0, 2.0, 3.0])
     assert timing["n"] == 3 and timing["mean"] == 2.0 and timing["max"] == 3.0
     assert timing["warmup_ms"] == 100.0
     assert ev.timing_summary([5.0])["mean"] == 5.0  # one image: nothing else to time
-    assert ev.ranking_iou((0.85, 0.5, 0.75)) == 0.75
+    assert ranking_iou((0.85, 0.5, 0.75)) == 0.75
 
 
 # ---------------------------------------------------------------------------- (c) perturbed
@@ -204,9 +209,9 @@ def test_perturbed_predictions_give_the_expected_recall(test_split, tmp_path):
     assert metrics["n_gt"] == len(expected_iou)
     for t in cfg.recall_ious:
         want = float((expected_iou >= t).mean())
-        assert metrics["recall"]["overall"]["recall"][ev.iou_key(t)] == pytest.approx(want), t
+        assert metrics["recall"]["overall"]["recall"][iou_key(t)] == pytest.approx(want), t
         by_type = metrics["recall"]["by_type"]
-        total = sum(r["n_gt"] * r["recall"][ev.iou_key(t)] for r in by_type)
+        total = sum(r["n_gt"] * r["recall"][iou_key(t)] for r in by_type)
         assert total == pytest.approx(want * len(expected_iou))
     assert metrics["recall"]["overall"]["recall"]["0.5"] < 1.0
     for iou_type in ("segm", "bbox"):

@@ -1,4 +1,5 @@
-"""Tests for object sets, mesh import and repair, and cached convex decomposition (datagen.objects).
+"""Object sets (datagen.object_sets), mesh import and repair (datagen.mesh_import), and cached
+convex decomposition (datagen.objects).
 
 coacd only runs on the `blocks` set (about 1 s in all) and on `l_bracket` at a low resolution;
 every other decomposition here is a cache hit.
@@ -16,7 +17,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from datagen import objects, stage
+from datagen import mesh_import, object_sets, objects, stage
 from datagen.config import ObjectsConfig
 from datagen.errors import MeshError, ObjectSetError
 from datagen.objects import DecompositionParams
@@ -59,10 +60,10 @@ def blocks_cache(tmp_path_factory) -> Path:
 @pytest.fixture(scope="module")
 def blocks_decomposed(blocks_cache):
     """name -> (mesh, hulls, cache_hit) for every block, decomposed into `blocks_cache`."""
-    obj_set = objects.load_set("blocks", blocks_cache / "objects")
+    obj_set = object_sets.load_set("blocks", blocks_cache / "objects")
     out = {}
     for spec in obj_set.objects:
-        mesh = objects.load_mesh(obj_set, spec)
+        mesh = object_sets.load_mesh(obj_set, spec)
         hulls, hit = objects.decompose(mesh, BLOCK_PARAMS, blocks_cache)
         out[spec.name] = (mesh, hulls, hit)
     return out
@@ -70,9 +71,9 @@ def blocks_decomposed(blocks_cache):
 
 @pytest.fixture(scope="module")
 def l_bracket_decomposed(tmp_path_factory):
-    obj_set = objects.load_set("parts", Path("unused"))
+    obj_set = object_sets.load_set("parts", Path("unused"))
     (spec,) = [s for s in obj_set.objects if s.name == "l_bracket"]
-    mesh = objects.load_mesh(obj_set, spec)
+    mesh = object_sets.load_mesh(obj_set, spec)
     hulls, _ = objects.decompose(mesh, L_BRACKET_PARAMS, tmp_path_factory.mktemp("l_bracket"))
     return mesh, hulls
 
@@ -88,7 +89,7 @@ def blocks_run(blocks_decomposed, blocks_cache, tmp_path_factory):
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(objects, "_run_coacd", no_coacd)
         index = objects.decompose_set(
-            objects.load_set("blocks", blocks_cache / "objects"),
+            object_sets.load_set("blocks", blocks_cache / "objects"),
             BLOCK_PARAMS,
             cache_dir=blocks_cache,
             out_dir=out_dir,
@@ -178,8 +179,8 @@ BAD = {"empty.obj", "nan.obj", "tri.stl", "grid.ply"}
 
 
 def test_builtin_sets() -> None:
-    parts = objects.load_set("parts", Path("nowhere"))
-    blocks = objects.load_set("blocks", Path("nowhere"))
+    parts = object_sets.load_set("parts", Path("nowhere"))
+    blocks = object_sets.load_set("blocks", Path("nowhere"))
     assert len(parts.objects) == 18
     assert len(blocks.objects) == 8
     assert parts.builtin and blocks.builtin
@@ -189,9 +190,9 @@ def test_builtin_sets() -> None:
 
 @pytest.mark.parametrize("set_name", ["parts", "blocks"])
 def test_builtin_meshes_are_centred_at_their_com(set_name: str) -> None:
-    obj_set = objects.load_set(set_name, Path("nowhere"))
+    obj_set = object_sets.load_set(set_name, Path("nowhere"))
     for spec in obj_set.objects:
-        mesh = objects.load_mesh(obj_set, spec)
+        mesh = object_sets.load_mesh(obj_set, spec)
         assert mesh.is_volume, spec.name
         assert np.linalg.norm(mesh.center_mass) < COM_TOLERANCE_M, spec.name
 
@@ -235,9 +236,9 @@ def test_l_bracket_decomposition(l_bracket_decomposed) -> None:
 
 
 def test_max_hull_vertices_is_respected(tmp_path) -> None:
-    obj_set = objects.load_set("blocks", tmp_path)
+    obj_set = object_sets.load_set("blocks", tmp_path)
     (spec,) = [s for s in obj_set.objects if s.name == "cylinder_short"]
-    mesh = objects.load_mesh(obj_set, spec)
+    mesh = object_sets.load_mesh(obj_set, spec)
     params = replace(BLOCK_PARAMS, max_hull_vertices=12)
     hulls, _ = objects.decompose(mesh, params, tmp_path)
     _check_hulls(hulls, 12, "cylinder_short @ 12 vertices")
@@ -263,8 +264,8 @@ def test_max_hull_vertices_reaches_mujoco(tmp_path) -> None:
     from datagen.config import DatagenConfig
     from datagen.generate import HeapWorker
 
-    full = objects.load_set("blocks", tmp_path)
-    one = objects.ObjectSet(
+    full = object_sets.load_set("blocks", tmp_path)
+    one = object_sets.ObjectSet(
         "one", tuple(s for s in full.objects if s.name == "cylinder_tall"), None
     )
     params = replace(BLOCK_PARAMS, max_hull_vertices=48)
@@ -288,9 +289,9 @@ def test_union_volume_counts_overlaps_once() -> None:
 
 
 def test_decompose_cache(tmp_path, monkeypatch) -> None:
-    obj_set = objects.load_set("blocks", tmp_path)
+    obj_set = object_sets.load_set("blocks", tmp_path)
     (spec,) = [s for s in obj_set.objects if s.name == "triangle_prism"]
-    mesh = objects.load_mesh(obj_set, spec)
+    mesh = object_sets.load_mesh(obj_set, spec)
     calls = []
     real_run = objects._run_coacd
 
@@ -357,7 +358,7 @@ def test_decompose_set_writes_index_and_assets(blocks_run, blocks_decomposed) ->
 def test_load_assets_round_trip(blocks_run, blocks_decomposed) -> None:
     out_dir, index = blocks_run
     assets = objects.load_assets(out_dir)
-    densities = {s.name: s.density_kg_m3 for s in objects.load_set("blocks", out_dir).objects}
+    densities = {s.name: s.density_kg_m3 for s in object_sets.load_set("blocks", out_dir).objects}
     assert [a.name for a in assets] == [e["name"] for e in index["objects"]]
     for asset in assets:
         mesh, hulls, _ = blocks_decomposed[asset.name]
@@ -375,7 +376,7 @@ def test_load_assets_round_trip(blocks_run, blocks_decomposed) -> None:
         assert np.allclose(inertia, inertia.T, rtol=0, atol=1e-12 * np.abs(inertia).max())
         assert np.all(np.linalg.eigvalsh(inertia) > 0)
         assert asset.bounding_radius_m == pytest.approx(np.linalg.norm(mesh.vertices, axis=1).max())
-        assert asset.asset_hash == objects.mesh_hash(mesh)
+        assert asset.asset_hash == object_sets.mesh_hash(mesh)
 
 
 def test_load_assets_missing_index(tmp_path) -> None:
@@ -404,7 +405,7 @@ def test_run_objects_stage(blocks_decomposed, blocks_cache, tmp_path, monkeypatc
 def test_import_folder(import_dir, tmp_path) -> None:
     src, volumes = import_dir
     root = tmp_path / "objects"
-    report = objects.import_folder(src, "mine", root, scale=MM)
+    report = mesh_import.import_folder(src, "mine", root, scale=MM)
 
     assert sorted(report.imported) == sorted(GOOD)
     rejected = {Path(f).name: reason for f, reason in report.rejected}
@@ -425,21 +426,21 @@ def test_import_folder(import_dir, tmp_path) -> None:
         assert entry["scale"] == 1.0  # meshes are stored in metres
 
     # load_set / load_mesh: sizes in metres, closed, centred, volumes as written
-    obj_set = objects.load_set("mine", root)
+    obj_set = object_sets.load_set("mine", root)
     assert not obj_set.builtin and obj_set.root == root / "mine"
     assert sorted(s.name for s in obj_set.objects) == sorted(GOOD)
     for spec in obj_set.objects:
-        mesh = objects.load_mesh(obj_set, spec)
+        mesh = object_sets.load_mesh(obj_set, spec)
         assert mesh.is_volume, spec.name
         assert np.linalg.norm(mesh.center_mass) < COM_TOLERANCE_M, spec.name
         assert mesh.volume == pytest.approx(volumes[spec.name], rel=IMPORT_RTOL), spec.name
-    box = objects.load_mesh(obj_set, next(s for s in obj_set.objects if s.name == "box"))
+    box = object_sets.load_mesh(obj_set, next(s for s in obj_set.objects if s.name == "box"))
     assert np.allclose(box.extents, BOX_MM * MM, rtol=IMPORT_RTOL)
-    two = objects.load_mesh(obj_set, next(s for s in obj_set.objects if s.name == "two"))
+    two = object_sets.load_mesh(obj_set, next(s for s in obj_set.objects if s.name == "two"))
     assert two.body_count == 2
 
     # list_sets
-    rows = {name: (count, where) for name, count, where in objects.list_sets(root)}
+    rows = {name: (count, where) for name, count, where in object_sets.list_sets(root)}
     assert rows["mine"][0] == len(GOOD)
     assert rows["parts"][0] == 18 and rows["blocks"][0] == 8
 
@@ -448,7 +449,7 @@ def test_set_input_hashes_follow_the_mesh_files(tmp_path) -> None:
     src = tmp_path / "src"
     _write_good_files(src)
     root = tmp_path / "objects"
-    objects.import_folder(src, "mine", root, scale=MM)
+    mesh_import.import_folder(src, "mine", root, scale=MM)
     cfg = ObjectsConfig(set="mine", objects_root=str(root))
     before = objects.set_input_hashes(cfg)
     assert set(before) == {"manifest.json"} | {
@@ -474,7 +475,7 @@ def test_import_strict_stops_at_first_bad_file(tmp_path) -> None:
     (src / "b_empty.obj").write_bytes(b"")
     (src / "c_nan.obj").write_text("v nan 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
     with pytest.raises(MeshError, match="b_empty.obj"):
-        objects.import_folder(src, "strict", tmp_path / "objects", scale=MM, strict=True)
+        mesh_import.import_folder(src, "strict", tmp_path / "objects", scale=MM, strict=True)
     assert not (tmp_path / "objects" / "strict" / "manifest.json").exists()
 
 
@@ -483,11 +484,11 @@ def test_import_target_size(tmp_path) -> None:
     _write_good_files(src)
     root = tmp_path / "objects"
     target_m = 0.05
-    report = objects.import_folder(src, "sized", root, target_size_m=target_m)
+    report = mesh_import.import_folder(src, "sized", root, target_size_m=target_m)
     assert len(report.imported) == 5 and not report.rejected
-    obj_set = objects.load_set("sized", root)
+    obj_set = object_sets.load_set("sized", root)
     for spec in obj_set.objects:
-        mesh = objects.load_mesh(obj_set, spec)
+        mesh = object_sets.load_mesh(obj_set, spec)
         assert mesh.extents.max() == pytest.approx(target_m, rel=IMPORT_RTOL), spec.name
 
 
@@ -495,13 +496,13 @@ def test_import_millimetres_without_scale_is_rejected(tmp_path) -> None:
     src = tmp_path / "src"
     src.mkdir()
     _box_mm().export(src / "box.obj")
-    report = objects.import_folder(src, "mm", tmp_path / "objects")
+    report = mesh_import.import_folder(src, "mm", tmp_path / "objects")
     assert report.imported == [] and report.manifest_path is None
     ((file, reason),) = report.rejected
     assert Path(file).name == "box.obj"
     assert "--scale" in reason and "0.001" in reason
     with pytest.raises(ObjectSetError, match="unknown object set 'mm'"):
-        objects.load_set("mm", tmp_path / "objects")
+        object_sets.load_set("mm", tmp_path / "objects")
 
 
 @pytest.mark.parametrize("bad_name", ["parts", "blocks", "a b", "", "../up"])
@@ -509,29 +510,29 @@ def test_import_bad_set_name(tmp_path, bad_name: str) -> None:
     src = tmp_path / "src"
     _write_good_files(src)
     with pytest.raises(ObjectSetError, match="bad set name"):
-        objects.import_folder(src, bad_name, tmp_path / "objects", scale=MM)
+        mesh_import.import_folder(src, bad_name, tmp_path / "objects", scale=MM)
 
 
 def test_import_argument_errors(tmp_path) -> None:
     src = tmp_path / "src"
     with pytest.raises(ObjectSetError, match="does not exist"):
-        objects.import_folder(src, "x", tmp_path / "objects", scale=MM)
+        mesh_import.import_folder(src, "x", tmp_path / "objects", scale=MM)
     src.mkdir()
     (src / "readme.txt").write_text("no meshes here")
     with pytest.raises(ObjectSetError, match="no mesh files"):
-        objects.import_folder(src, "x", tmp_path / "objects", scale=MM)
+        mesh_import.import_folder(src, "x", tmp_path / "objects", scale=MM)
     _box_mm().export(src / "box.obj")
     with pytest.raises(ObjectSetError, match="not both"):
-        objects.import_folder(src, "x", tmp_path / "objects", scale=MM, target_size_m=0.05)
+        mesh_import.import_folder(src, "x", tmp_path / "objects", scale=MM, target_size_m=0.05)
 
 
 def test_load_set_unknown_name(tmp_path) -> None:
     src = tmp_path / "src"
     _write_good_files(src)
     root = tmp_path / "objects"
-    objects.import_folder(src, "mine", root, scale=MM)
+    mesh_import.import_folder(src, "mine", root, scale=MM)
     with pytest.raises(ObjectSetError) as info:
-        objects.load_set("nope", root)
+        object_sets.load_set("nope", root)
     message = str(info.value)
     assert "'nope'" in message
     for known in ("parts", "blocks", "mine"):
@@ -544,24 +545,24 @@ def test_broken_manifest(tmp_path) -> None:
     (root / "broken").mkdir(parents=True)
     (root / "broken" / "manifest.json").write_text("{not json")
     with pytest.raises(ObjectSetError, match="unreadable"):
-        objects.load_set("broken", root)
-    rows = {name: (count, where) for name, count, where in objects.list_sets(root)}
+        object_sets.load_set("broken", root)
+    rows = {name: (count, where) for name, count, where in object_sets.list_sets(root)}
     assert rows["broken"][0] == 0 and "BROKEN" in rows["broken"][1]
 
 
 def test_repair_mesh_rejects_and_repairs() -> None:
     box = _box_mm()
     with pytest.raises(MeshError, match="empty"):
-        objects.repair_mesh(trimesh.Trimesh(), "nothing.obj")
+        mesh_import.repair_mesh(trimesh.Trimesh(), "nothing.obj")
     inverted = box.copy()
     inverted.invert()
-    fixed = objects.repair_mesh(inverted, "inverted.obj")
+    fixed = mesh_import.repair_mesh(inverted, "inverted.obj")
     assert fixed.volume == pytest.approx(BOX_MM**3)
     assert inverted.volume < 0  # repair works on a copy
     # Two pieces, one inside-out: each piece is turned outward, so the volumes add up.
     small = _box_mm(20.0, offset_mm=(50.0, 0.0, 0.0))
     small.invert()
     for pieces in ([box, small], [inverted, _box_mm(20.0, offset_mm=(50.0, 0.0, 0.0))]):
-        fixed = objects.repair_mesh(trimesh.util.concatenate(pieces), "two.obj")
+        fixed = mesh_import.repair_mesh(trimesh.util.concatenate(pieces), "two.obj")
         assert fixed.body_count == 2 and fixed.is_volume
         assert fixed.volume == pytest.approx(BOX_MM**3 + 20.0**3)

@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 import torch
 
+from pushdqn.checkpoint import load_checkpoint
 from pushdqn.config import PushDQNConfig
 from pushdqn.env import EnvConfig, PushEnv
 from pushdqn.policy import PushQNet
@@ -39,9 +40,10 @@ CFG = PushDQNConfig(
 def _oracle(depth_m, instance_ids, n_objects):
     # A stand-in scorer: the fraction of objects visible, so pushes change M.
     visible = len(np.unique(instance_ids[instance_ids > 0]))
-    return SimpleNamespace(
+    score = SimpleNamespace(
         score=visible / n_objects - 0.5, n_true=visible, n_false_neg=n_objects - visible
     )
+    return SimpleNamespace(score=score, prediction=None)
 
 
 @pytest.fixture(scope="module")
@@ -77,6 +79,8 @@ def test_stopped_training_resumes_with_the_same_actions_and_losses(env, tmp_path
     assert [r["loss"] for r in a] == [r["loss"] for r in b]
     assert all(np.isfinite(r["loss"]) for r in a)
     assert (tmp_path / "full" / "failure_rate.png").is_file()
+    # Resumed from, and written as, the versioned format (pushdqn.checkpoint).
+    assert load_checkpoint(tmp_path / "resumed" / "checkpoints" / "last.pt")["iteration"] == 6
 
 
 def test_updates_on_a_fixed_batch_reduce_the_loss(tmp_path):

@@ -16,7 +16,8 @@ from pathlib import Path
 import counting_stage
 import pytest
 
-from pipelines import cache, runner
+from common.files import file_sha256
+from pipelines import cache, code, runner
 from pipelines.config import Config, load_config
 from pipelines.errors import StageError
 from pipelines.runner import Stage, StageRegistry, plan_stage, run_stage
@@ -49,6 +50,10 @@ class Counter:
         (ctx.run_dir / f"out_{len(self.calls)}.txt").write_text(f"seed {ctx.config.seed}\n")
         if len(self.calls) <= self.fail_times:
             raise RuntimeError(f"boom {len(self.calls)}")
+
+
+def noop(ctx: runner.StageContext) -> None:
+    pass
 
 
 def one_stage(entry) -> StageRegistry:
@@ -108,12 +113,12 @@ def test_run_root_is_not_fingerprinted(tmp_path):
 
 def test_code_version_change_changes_fingerprint(tmp_path, monkeypatch):
     base = fingerprints(smoke(tmp_path))
-    real = cache.code_version
+    real = code.code_version
 
-    def edited(package: str) -> dict[str, str]:
-        return {**real(package), "source_sha256": "0" * 64}
+    def edited(entry: str) -> dict[str, str]:
+        return {**real(entry), "datagen.physics": "0" * 64}
 
-    monkeypatch.setattr(cache, "code_version", edited)
+    monkeypatch.setattr(code, "code_version", edited)
     changed = fingerprints(smoke(tmp_path))
     assert changed["objects"] != base["objects"]
     assert changed["datagen"] != base["datagen"]
@@ -218,43 +223,70 @@ def test_fingerprint_ignores_key_order():
     assert cache.canonical_json({"y": [1, 2]}) != cache.canonical_json({"y": [2, 1]})
 
 
-def test_source_hash_follows_python_source(tmp_path):
-    pkg = tmp_path / "pkg"
-    (pkg / "sub").mkdir(parents=True)
-    (pkg / "__init__.py").write_text("")
-    (pkg / "sub" / "mod.py").write_text("X = 1\n")
-    first = cache.source_hash(pkg)
-    assert cache.source_hash(pkg) == first
-    (pkg / "notes.txt").write_text("not code")
-    (pkg / "__pycache__").mkdir()
-    (pkg / "__pycache__" / "cached.py").write_text("junk")
-    assert cache.source_hash(pkg) == first
-    (pkg / "sub" / "mod.py").write_text("X = 2\n")
-    edited = cache.source_hash(pkg)
-    assert edited != first
-    (pkg / "sub" / "mod.py").rename(pkg / "sub" / "other.py")  # same bytes, new name
-    assert cache.source_hash(pkg) not in (first, edited)
-
-
-def test_code_package_edit_changes_stage_fingerprint(tmp_path, monkeypatch):
-    name = "fingerprint_probe_pkg"
-    pkg = tmp_path / "src" / name
+def probe_package(tmp_path: Path, monkeypatch) -> Path:
+    """A toolkit-like package: an entry module, what it imports (at the top, lazily, through a
+    helper function it calls) and modules it never reaches."""
+    pkg = tmp_path / "src" / "probe_pkg"
     pkg.mkdir(parents=True)
-    (pkg / "__init__.py").write_text("VALUE = 1\n")
+    files = {
+        "__init__.py": "",
+        "entry.py": (
+            "from probe_pkg import top\n\n"
+            "def run(ctx):\n    from probe_pkg.lazy import f\n    helper()\n\n"
+            "def helper():\n    import probe_pkg.helped\n\n"
+            "def other_stage(ctx):\n    from probe_pkg import elsewhere\n"
+        ),
+        "top.py": "import json\nfrom .relative import X\n",
+        "relative.py": "X = 1\n",
+        "lazy.py": "def f():\n    from probe_pkg.deep import g\n",
+        "deep.py": "def g():\n    return 1\n",
+        "helped.py": "",
+        "elsewhere.py": "",
+        "unused.py": "",
+    }
+    for name, text in files.items():
+        (pkg / name).write_text(text)
     monkeypatch.syspath_prepend(str(tmp_path / "src"))
-    registry = StageRegistry(
-        [Stage(name="probe", description="test", entry=lambda ctx: None, code_packages=(name,))]
+    monkeypatch.setattr(code, "TOOLKIT_PACKAGES", (*code.TOOLKIT_PACKAGES, "probe_pkg"))
+    return pkg
+
+
+def test_a_stage_code_is_its_entry_and_every_module_it_imports(tmp_path, monkeypatch):
+    probe_package(tmp_path, monkeypatch)
+    modules = code.entry_closure("probe_pkg.entry:run")
+    reached = ("__init__", "entry", "top", "relative", "lazy", "deep", "helped")
+    assert modules == sorted("probe_pkg" + ("" if m == "__init__" else f".{m}") for m in reached)
+    # Another function of the entry module and modules nobody imports are not its code.
+    assert code.entry_closure("probe_pkg.entry:other_stage") == sorted(
+        [
+            "probe_pkg",
+            "probe_pkg.entry",
+            "probe_pkg.top",
+            "probe_pkg.relative",
+            "probe_pkg.elsewhere",
+        ]
     )
+    with pytest.raises(StageError, match="names no top-level function"):
+        code.entry_closure("probe_pkg.entry:missing")
+
+
+def test_editing_a_module_the_stage_runs_changes_its_fingerprint_and_no_other(
+    tmp_path, monkeypatch
+):
+    pkg = probe_package(tmp_path, monkeypatch)
+    registry = StageRegistry([Stage(name="probe", description="test", entry="probe_pkg.entry:run")])
     cfg = Config(run_root=str(tmp_path / "runs"))
-    cache.code_version.cache_clear()
-    try:
-        first = plan_stage(registry, cfg, "probe")[0].fingerprint
-        (pkg / "__init__.py").write_text("VALUE = 2\n")
-        cache.code_version.cache_clear()
-        second = plan_stage(registry, cfg, "probe")[0].fingerprint
-    finally:
-        cache.code_version.cache_clear()
-    assert first != second
+
+    def planned():
+        return plan_stage(registry, cfg, "probe")[0]
+
+    first = planned()
+    assert first.code["probe_pkg.deep"] == file_sha256(pkg / "deep.py")
+    (pkg / "unused.py").write_text("VALUE = 2\n")
+    (pkg / "elsewhere.py").write_text("VALUE = 2\n")
+    assert planned().fingerprint == first.fingerprint
+    (pkg / "deep.py").write_text("def g():\n    return 2\n")  # read afresh: no stale cache
+    assert planned().fingerprint != first.fingerprint
 
 
 # --------------------------------------------------------------------------- registry errors
@@ -272,23 +304,16 @@ def test_unknown_stage_lists_stages(tmp_path):
         run_stage(STAGES, smoke(tmp_path), "nope", echo=lambda line: None)
 
 
-def test_a_stage_with_an_unbuilt_upstream_runs_nothing(tmp_path):
-    # Every stage of the toolkit is built; a registry with a planned one behaves like this.
-    planned = StageRegistry(
-        [*STAGES, Stage("future", "a stage planned in the tracker", upstream=("datagen",))]
-    )
-    lines: list[str] = []
-    with pytest.raises(StageError, match="'future' is not built yet"):
-        run_stage(planned, smoke(tmp_path), "future", echo=lines.append)
-    assert lines == []
-    assert not (tmp_path / "runs").exists()
+def test_a_stage_needs_an_entry():
+    with pytest.raises(ValueError, match="has no entry"):
+        Stage("future", "a stage without code")
 
 
 def test_registry_rejects_duplicates_and_unknown_upstream():
     with pytest.raises(ValueError, match="twice"):
-        StageRegistry([Stage("a", "x"), Stage("a", "y")])
+        StageRegistry([Stage("a", "x", entry=noop), Stage("a", "y", entry=noop)])
     with pytest.raises(ValueError, match="unknown or later upstream"):
-        StageRegistry([Stage("a", "x", upstream=("b",)), Stage("b", "y")])
+        StageRegistry([Stage("a", "x", upstream=("b",), entry=noop), Stage("b", "y", entry=noop)])
 
 
 # --------------------------------------------------------------------------- running
@@ -457,6 +482,40 @@ def test_each_stage_gets_the_upstream_run_of_its_own_fingerprint(tmp_path):
     plan = run_stage(registry, counting_stage.config_for(tmp_path / "runs"), "down", echo=print)
     assert [p.name for p in plan] == ["up", "up", "mid", "down"]
     assert seen == {"mid": "100", "down": "0"}
+
+
+def test_config_dependent_upstream_runs_are_built_recorded_and_passed(tmp_path):
+    # A stage whose upstream depends on its config (eval-pushdqn: one `objects` run per object
+    # set of the heaps) declares it; the runner plans, builds and records those runs.
+    seen: dict[str, str] = {}
+
+    def leaf(ctx):
+        (ctx.run_dir / "seed.txt").write_text(str(ctx.config.seed))
+
+    def top(ctx):
+        seen.update({name: (d / "seed.txt").read_text() for name, d in ctx.upstream.items()})
+
+    def leaves(cfg):
+        return {f"leaf:{k}": ("leaf", dataclasses.replace(cfg, seed=cfg.seed + k)) for k in (1, 2)}
+
+    registry = StageRegistry(
+        [
+            Stage("leaf", "one per variant", entry=leaf, config_keys=("seed",)),
+            Stage("top", "reads every variant", entry=top, config_upstream=leaves),
+        ]
+    )
+    cfg = counting_stage.config_for(tmp_path / "runs")
+    lines: list[str] = []
+    plan = run_stage(registry, cfg, "top", echo=lines.append)
+    assert [p.name for p in plan] == ["leaf", "leaf", "top"]
+    assert seen == {"leaf:1": "1", "leaf:2": "2"}
+    lock = read_lock(plan[-1].run_dir)
+    assert lock["upstream"] == {"leaf:1": plan[0].fingerprint, "leaf:2": plan[1].fingerprint}
+    lines.clear()
+    run_stage(registry, cfg, "top", echo=lines.append)
+    assert all(line.startswith("skip") for line in lines) and len(lines) == 3
+    other = plan_stage(registry, dataclasses.replace(cfg, seed=5), "top")
+    assert other[-1].fingerprint != plan[-1].fingerprint  # its upstream runs changed
 
 
 def test_a_plan_with_two_object_sets_keeps_both(tmp_path):
@@ -631,108 +690,49 @@ def test_killed_run_resumes_to_the_same_result(tmp_path):
     assert item_files(run_dir) == expected
 
 
-# --------------------------------------------------------------------------- module-level code versions
+# --------------------------------------------------------------------------- the toolkit stages' code
 
 
-def test_a_dotted_name_fingerprints_one_module_file():
-    import hashlib
+def stage_code(name: str) -> set[str]:
+    return set(code.entry_closure(STAGES[name].entry))
 
+
+def test_code_version_hashes_each_module_the_entry_runs():
     import maskrg.train
 
-    version = cache.code_version("maskrg.train")
-    expected = hashlib.sha256(Path(maskrg.train.__file__).read_bytes()).hexdigest()
-    assert version["source_sha256"] == expected
-    assert cache.code_version("maskrg")["source_sha256"] != expected
+    version = code.code_version("maskrg.stage:run_train")
+    assert version["maskrg.train"] == file_sha256(Path(maskrg.train.__file__))
+    assert set(version) == {"toolkit", *code.entry_closure("maskrg.stage:run_train")}
     with pytest.raises(StageError, match="cannot be found"):
-        cache.code_version("maskrg.no_such_module")
+        code.code_version("maskrg.no_such_module:run")
 
 
-def test_train_maskrg_fingerprints_every_module_training_imports():
-    import subprocess
-    import sys
-
-    from pipelines.stages import TRAIN_MASKRG_MODULES
-
-    # Left out on purpose (see pipelines/stages.py): they cannot change what training computes.
-    exempt = {"maskrg", "maskrg.config", "maskrg.errors", "maskrg.plots"}
-    code = "import sys, maskrg.train; print(' '.join(m for m in sys.modules if m.startswith('maskrg')))"
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    imported = set(out.stdout.split())
-    assert imported - exempt <= set(TRAIN_MASKRG_MODULES), (
-        imported - exempt - set(TRAIN_MASKRG_MODULES)
+def imported_by(*modules: str) -> set[str]:
+    """The toolkit modules Python really loads when importing `modules`."""
+    statement = f"import sys, {', '.join(modules)}"
+    program = f"{statement}; print(' '.join(sys.modules))"
+    out = subprocess.run(
+        [sys.executable, "-c", program], capture_output=True, text=True, check=True
     )
-    assert "maskrg.evaluate" not in TRAIN_MASKRG_MODULES
+    return {m for m in out.stdout.split() if m.split(".")[0] in code.TOOLKIT_PACKAGES}
 
 
-def test_train_pushdqn_fingerprints_every_module_training_imports():
-    import subprocess
-    import sys
+def test_training_code_covers_every_module_training_imports():
+    # Python's own import of the training modules checks the source walk from the other side.
+    assert imported_by("maskrg.train") <= stage_code("train-maskrg")
+    pushing = imported_by("pushdqn.train", "pushdqn.scoring", "maskrg.scorer", "pushdqn.heaps")
+    assert pushing <= stage_code("train-pushdqn")
+    assert imported_by("datagen.generate", "datagen.writer") <= stage_code("datagen")
 
-    from pipelines.stages import TRAIN_PUSHDQN_MODULES
 
-    # Left out on purpose (see pipelines/stages.py): they cannot change what training computes.
-    exempt = {"maskrg", "maskrg.errors", "pushdqn", "pushdqn.plots"}
-    code = (
-        "import sys, pushdqn.stage, pushdqn.train, maskrg.scorer, pushdqn.heaps; "
-        "print(' '.join(m for m in sys.modules if m.split('.')[0] in ('maskrg', 'pushdqn')))"
+def test_evaluation_code_stays_out_of_training_fingerprints():
+    # Editing the COCO report or the benchmark must not throw away a trained model.
+    assert not {"maskrg.evaluate", "maskrg.eval_stage", "maskrg.overlay"} & stage_code(
+        "train-maskrg"
     )
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    imported = set(out.stdout.split())
-    assert imported - exempt <= set(TRAIN_PUSHDQN_MODULES), (
-        imported - exempt - set(TRAIN_PUSHDQN_MODULES)
-    )
-    assert "datagen" in TRAIN_PUSHDQN_MODULES
-    assert not {"pushdqn.play", "pushdqn.benchmark", "maskrg.evaluate"} & set(TRAIN_PUSHDQN_MODULES)
-
-
-def _project_imports(module: str) -> set[str]:
-    """Every project module `module`'s source imports, at the top or inside a function."""
-    import ast
-    import importlib.util
-
-    spec = importlib.util.find_spec(module)
-    assert spec is not None and spec.origin is not None, module
-    tree = ast.parse(Path(spec.origin).read_text())
-    names: set[str] = set()
-    for node in ast.walk(tree):
-        if isinstance(node, ast.Import):
-            names.update(a.name for a in node.names)
-        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
-            names.add(node.module)
-            # `from maskrg import cocoeval` imports a module, not a name.
-            names.update(f"{node.module}.{a.name}" for a in node.names)
-    project = {n for n in names if n.split(".")[0] in ("maskrg", "pushdqn", "pipelines")}
-    return {n for n in project if _is_module(n)}
-
-
-def _is_module(name: str) -> bool:
-    import importlib.util
-
-    try:
-        return importlib.util.find_spec(name) is not None
-    except ModuleNotFoundError:  # `maskrg.inference.Prediction`: a name inside a module
-        return False
-
-
-def test_eval_pushdqn_fingerprints_every_module_the_benchmark_imports():
-    from pipelines.stages import EVAL_PUSHDQN_MODULES, TRAIN_PUSHDQN_MODULES
-
-    # The benchmark imports lazily (inside functions), so the imports are read from the source,
-    # following them from module to module. Exempt: packages' __init__, the stage framework and
-    # the plot style, which cannot change what an episode computes.
-    exempt = {"maskrg", "maskrg.errors", "maskrg.plots", "pushdqn", "pushdqn.plots", "pipelines"}
-    exempt |= {f"pipelines.{m}" for m in ("cache", "config", "errors", "runner", "stages")}
-    listed = set(EVAL_PUSHDQN_MODULES)
-    todo = [m for m in EVAL_PUSHDQN_MODULES if m != "datagen"]
-    seen: set[str] = set()
-    while todo:
-        module = todo.pop()
-        if module in seen:
-            continue
-        seen.add(module)
-        todo.extend(_project_imports(module) - exempt)
-    assert seen - exempt <= listed, seen - exempt - listed
-    assert (
-        "maskrg.evaluate" not in listed
-    )  # the COCO report: its edits must not rerun the benchmark
-    assert set(TRAIN_PUSHDQN_MODULES) < listed
+    evaluation = {"pushdqn.benchmark", "pushdqn.eval_stage", "pushdqn.play", "maskrg.evaluate"}
+    assert not evaluation & stage_code("train-pushdqn")
+    assert "pushdqn.benchmark" in stage_code("eval-pushdqn")
+    assert stage_code("train-pushdqn") - {"pushdqn.stage"} < stage_code("eval-pushdqn")
+    # The dataset writer knows no torch, no viewer: its code is datagen's simulation and I/O.
+    assert {m.split(".")[0] for m in stage_code("datagen")} == {"common", "datagen"}

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from maskrg.inference import Prediction
-from maskrg.scorer import iou_matrix, match_one_to_one, segmentation_score
+from maskrg.scorer import eq1_match, mask_iou_matrix, segmentation_score
 
 H = W = 40
 
@@ -105,11 +105,11 @@ def test_more_visible_objects_than_dropped_is_an_error():
         segmentation_score(_pred([], []), _scene(), 2, 0.8, 0.8)
 
 
-def test_iou_matrix_against_the_definition():
+def test_mask_iou_matrix_against_the_definition():
     ids = _scene()
     rng = np.random.default_rng(0)
     masks = rng.random((4, H, W)) < 0.3
-    ious, gt_ids = iou_matrix(masks, ids)
+    ious, gt_ids = mask_iou_matrix(masks, ids)
     assert gt_ids.tolist() == [3, 5, 9]
     for k in range(4):
         for g, gid in enumerate(gt_ids):
@@ -120,7 +120,7 @@ def test_iou_matrix_against_the_definition():
 
 def test_matching_uses_each_side_once():
     ious = np.array([[0.9, 0.6], [0.95, 0.2], [0.1, 0.7]])
-    assert sorted(match_one_to_one(ious, 0.5)) == [(1, 0), (2, 1)]
+    assert sorted(eq1_match(ious, 0.5)) == [(1, 0), (2, 1)]
 
 
 def test_the_scorer_runs_a_checkpoint_on_a_depth_image(tmp_path):
@@ -135,6 +135,8 @@ def test_the_scorer_runs_a_checkpoint_on_a_depth_image(tmp_path):
     scorer = Scorer(
         tmp_path / "m.pt", confidence_threshold=0.999, iou_threshold=0.85, precision="fp32"
     )
-    s = scorer(depth, ids, n_objects=2)
+    scored = scorer(depth, ids, n_objects=2)
+    s = scored.score
     assert (s.n_true, s.n_false_neg) == (0, 2) and s.score == pytest.approx(-0.04)
-    assert scorer.last_ms > 0 and scorer.last_prediction is not None
+    # The prediction the score came from travels with it (the push environment's info).
+    assert scorer.last_ms > 0 and scored.prediction.masks.shape[1:] == (64, 64)

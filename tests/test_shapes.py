@@ -1,4 +1,4 @@
-"""Tests for the built-in procedural shapes (datagen.shapes)."""
+"""Tests for the built-in procedural shapes (datagen.shapes and the builders it registers)."""
 
 from __future__ import annotations
 
@@ -8,15 +8,8 @@ import numpy as np
 import pytest
 import trimesh
 
-from datagen.shapes import (
-    BLOCKS,
-    BUILTIN_SETS,
-    MAX_FACES,
-    PARTS,
-    ShapeSpec,
-    UnknownShapeError,
-    build_shape,
-)
+from datagen.shape_tools import MAX_FACES, ShapeSpec
+from datagen.shapes import BLOCKS, BUILTIN_SETS, PARTS, UnknownShapeError, build_shape
 
 ALL_SHAPES = [(set_name, name) for set_name, shapes in BUILTIN_SETS.items() for name in shapes]
 

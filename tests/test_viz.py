@@ -1,4 +1,5 @@
-"""datagen.viz: scene overlay and recording, object-set contact sheet and recording.
+"""The viewers: datagen.scene_view (scene overlay and recording) and datagen.object_sheet
+(object-set contact sheet and recording).
 
 Everything runs on a tiny dataset (three 64 x 64 scenes of rectangles) and a tiny object set
 (a cube split into two box hulls) built here by hand, so no stage has to run.
@@ -14,7 +15,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from datagen import coco, viz
+from datagen import coco, object_sheet, scene_view
 from datagen.errors import DatasetError, ObjectSetError
 from datagen.objects import ObjectAsset, save_asset
 from datagen.scene import CameraSpec
@@ -171,15 +172,15 @@ def _is_grey(pixel: np.ndarray) -> bool:
 
 def test_view_scene_writes_overlay_and_recording(dataset_dir: Path, tmp_path: Path, caplog):
     out = tmp_path / "views" / "scene2.rrd"
-    with caplog.at_level(logging.WARNING, logger="datagen.viz"):
-        paths = viz.view_scene(dataset_dir, 2, out)
+    with caplog.at_level(logging.WARNING, logger="datagen.scene_view"):
+        paths = scene_view.view_scene(dataset_dir, 2, out)
     assert paths == [out, out.with_suffix(".png")]
     assert out.stat().st_size > 0
     # No objects run beside the dataset: centres as points, and a warning that says so.
     assert "not found" in caplog.text and "points" in caplog.text
 
     overlay = cv2.imread(str(paths[1]), cv2.IMREAD_COLOR)
-    s = viz.overlay_scale(SIZE, SIZE)
+    s = scene_view.overlay_scale(SIZE, SIZE)
     assert overlay.shape == (SIZE * s, SIZE * s, 3)
     assert len(np.unique(overlay.reshape(-1, 3), axis=0)) > 10
     # Two pixels in from a rectangle's corner: inside the mask, clear of outline and label.
@@ -194,7 +195,7 @@ def test_view_scene_writes_overlay_and_recording(dataset_dir: Path, tmp_path: Pa
 
 
 def test_view_scene_defaults_beside_the_dataset(dataset_dir: Path):
-    paths = viz.view_scene(dataset_dir, 1)
+    paths = scene_view.view_scene(dataset_dir, 1)
     assert paths == [dataset_dir / "views" / "scene_1.rrd", dataset_dir / "views" / "scene_1.png"]
     assert all(p.stat().st_size > 0 for p in paths)
 
@@ -202,38 +203,38 @@ def test_view_scene_defaults_beside_the_dataset(dataset_dir: Path):
 def test_view_scene_logs_meshes_when_the_objects_run_is_there(dataset_dir: Path, caplog):
     run_root = dataset_dir.parents[2]
     _write_objects_run(run_root / "objects" / OBJECTS_RUN, [_box_asset("cube"), _box_asset("slab")])
-    with caplog.at_level(logging.WARNING, logger="datagen.viz"):
-        rrd, _ = viz.view_scene(dataset_dir, 0)
+    with caplog.at_level(logging.WARNING, logger="datagen.scene_view"):
+        rrd, _ = scene_view.view_scene(dataset_dir, 0)
     assert caplog.text == ""
     assert rrd.stat().st_size > 0
 
 
 def test_scene_reading_finds_the_split_and_hidden_objects(dataset_dir: Path):
-    scene = viz.load_scene(dataset_dir, 1)
+    scene = scene_view.load_scene(dataset_dir, 1)
     assert scene.split == "val"
     assert sorted(a["instance_id"] for a in scene.annotations) == [1, 2]
     assert [o["instance_id"] for o in scene.hidden_objects] == [HIDDEN[0]]
     assert np.isnan(scene.depth_m[0, 0])
     assert scene.depth_m[10, 10] == pytest.approx(0.72, abs=DEPTH_SCALE_M)
-    labels = viz.label_image(viz.instance_masks(scene), scene.depth_m.shape)
+    labels = scene_view.label_image(scene_view.instance_masks(scene), scene.depth_m.shape)
     assert labels[10, 10] == 1 and labels[40, 40] == 2 and labels[0, 63] == 0
 
 
 def test_unknown_scene_index_names_the_valid_range(dataset_dir: Path):
     with pytest.raises(DatasetError, match=r"0\.\.2"):
-        viz.view_scene(dataset_dir, 7)
+        scene_view.view_scene(dataset_dir, 7)
 
 
 def test_not_a_dataset_says_how_to_fix(tmp_path: Path):
     with pytest.raises(DatasetError, match="dataset.json"):
-        viz.view_scene(tmp_path, 0)
+        scene_view.view_scene(tmp_path, 0)
 
 
 def test_depth_to_grey_maps_near_bright_far_dark_and_nan_black():
     depth = np.array([[0.70, 0.75, np.nan]], np.float32)
-    grey = viz.depth_to_grey(depth)
-    assert grey[0, 0] == viz.DEPTH_GREY_RANGE[1]
-    assert grey[0, 1] == viz.DEPTH_GREY_RANGE[0]
+    grey = scene_view.depth_to_grey(depth)
+    assert grey[0, 0] == scene_view.DEPTH_GREY_RANGE[1]
+    assert grey[0, 1] == scene_view.DEPTH_GREY_RANGE[0]
     assert grey[0, 2] == 0
 
 
@@ -242,12 +243,12 @@ def test_depth_to_grey_maps_near_bright_far_dark_and_nan_black():
 
 def test_contact_sheet_has_one_cell_per_object(tmp_path: Path):
     assets = [_box_asset("cube"), _box_asset("slab")]
-    out = viz.contact_sheet(assets, tmp_path / "sheet.png", title="tiny")
+    out = object_sheet.contact_sheet(assets, tmp_path / "sheet.png", title="tiny")
     sheet = cv2.imread(str(out), cv2.IMREAD_COLOR)
-    rows, cols = viz.sheet_grid(2)
+    rows, cols = object_sheet.sheet_grid(2)
     assert (rows, cols) == (1, 2)
-    cell_px = viz.SHEET_CELL_IN * viz.SHEET_DPI
-    band_px = viz.SHEET_TITLE_BAND_IN * viz.SHEET_DPI
+    cell_px = object_sheet.SHEET_CELL_IN * object_sheet.SHEET_DPI
+    band_px = object_sheet.SHEET_TITLE_BAND_IN * object_sheet.SHEET_DPI
     assert sheet.shape == (round(rows * cell_px + band_px), round(cols * cell_px), 3)
     # Both halves hold a drawing: coloured (not white, not grey) pixels.
     for half in (sheet[:, : sheet.shape[1] // 2], sheet[:, sheet.shape[1] // 2 :]):
@@ -257,23 +258,23 @@ def test_contact_sheet_has_one_cell_per_object(tmp_path: Path):
 
 def test_contact_sheet_refuses_an_empty_set(tmp_path: Path):
     with pytest.raises(ObjectSetError, match="at least one"):
-        viz.contact_sheet([], tmp_path / "sheet.png")
+        object_sheet.contact_sheet([], tmp_path / "sheet.png")
 
 
 def test_show_object_set_writes_png_and_recording(tmp_path: Path):
     run_dir = tmp_path / "objects_run"
     _write_objects_run(run_dir, [_box_asset("cube"), _box_asset("slab"), _box_asset("brick")])
-    png, rrd = viz.show_object_set("tiny", run_dir, tmp_path / "out" / "tiny_objects.png")
+    png, rrd = object_sheet.show_object_set("tiny", run_dir, tmp_path / "out" / "tiny_objects.png")
     assert png == tmp_path / "out" / "tiny_objects.png" and rrd == png.with_suffix(".rrd")
-    assert cv2.imread(str(png)).shape[:2] == viz.sheet_size_px(3, "x")[::-1]
+    assert cv2.imread(str(png)).shape[:2] == object_sheet.sheet_size_px(3, "x")[::-1]
     assert rrd.stat().st_size > 0
     with pytest.raises(ObjectSetError, match="holds object set 'tiny'"):
-        viz.show_object_set("parts", run_dir, tmp_path / "parts.png")
+        object_sheet.show_object_set("parts", run_dir, tmp_path / "parts.png")
 
 
 def test_sheet_grid_is_near_square():
-    assert viz.sheet_grid(1) == (1, 1)
-    assert viz.sheet_grid(3) == (2, 2)
-    assert viz.sheet_grid(18) == (4, 5)
-    rows, cols = viz.sheet_grid(26)
+    assert object_sheet.sheet_grid(1) == (1, 1)
+    assert object_sheet.sheet_grid(3) == (2, 2)
+    assert object_sheet.sheet_grid(18) == (4, 5)
+    rows, cols = object_sheet.sheet_grid(26)
     assert rows * cols >= 26 and abs(rows - cols) <= 1

@@ -1,9 +1,9 @@
-"""Looking at what the toolkit made: one dataset scene, or one decomposed object set.
+"""Looking at one dataset scene: an overlay PNG and a rerun recording (`view_scene`).
 
-`view_scene` writes a rerun recording of a scene (camera, depth, instance labels, object poses)
-and an overlay PNG (depth in grey, each visible instance coloured, outlined and named).
-`show_object_set` writes a contact sheet PNG of an object set's convex hulls and a rerun
-recording of its visual meshes beside their hulls.
+The overlay shows the depth in grey, each visible instance coloured, outlined and named; the
+recording holds the camera, depth, instance labels and the objects at their settled poses.
+The scene is read with the dataset's own codecs: `datagen.writer.decode_depth` (NaN where the
+camera had no return) and `datagen.coco.decode_mask`.
 
 Everything is written to files: no viewer is spawned and nothing goes over the network, so the
 functions work on a headless machine. Open a recording with `rerun FILE.rrd`.
@@ -11,30 +11,24 @@ functions work on a headless machine. Open a recording with `rerun FILE.rrd`.
 
 from __future__ import annotations
 
-import colorsys
 import json
 import logging
 import math
-import warnings
-from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
 import numpy as np
 import rerun as rr
-import trimesh
-from pycocotools import mask as mask_utils
 
-from datagen.errors import DatagenError, DatasetError, ObjectSetError
+from datagen.coco import decode_mask
+from datagen.drawing import close_recording, distinct_colour, open_recording, rerun_mesh, write_png
+from datagen.errors import DatagenError, DatasetError
 from datagen.objects import ObjectAsset, load_assets
-from datagen.writer import SPLITS, decode_depth
+from datagen.writer import SPLITS, decode_depth, scene_stem
 
-log = logging.getLogger("datagen.viz")
+log = logging.getLogger("datagen.scene_view")
 
-# --------------------------------------------------------------------------- constants
-
-GOLDEN_RATIO_CONJUGATE = 0.618033988749895  # hue step that keeps consecutive ids far apart
 OVERLAY_MIN_SIDE_PX = 768  # a 256 px scene is blown up 3x so that small labels stay legible
 MASK_ALPHA = 0.45  # enough colour to tell instances apart, enough grey to still see the depth
 DEPTH_GREY_RANGE = (40, 255)  # far -> dark grey, near -> white; 0 (black) marks no return
@@ -45,41 +39,6 @@ TEXT_MARGIN_PX = 4
 LABEL_STEPS = (0, -1, 1, -2, 2)  # label shifts tried, in text lines
 OUTLINE_OFFSETS = tuple((dx, dy) for dx in (-1, 0, 1) for dy in (-1, 0, 1) if dx or dy)
 HIDDEN_COLOUR_RGB = (128, 128, 128)  # meshes of objects without a visible pixel
-
-SHEET_CELL_IN = 2.5  # one contact-sheet cell, in inches at SHEET_DPI
-SHEET_DPI = 100
-SHEET_TITLE_BAND_IN = 0.4  # room for the sheet title above the grid
-SHEET_CAPTION_FRACTION = 0.18  # top part of a cell kept for its two caption lines
-SHEET_LIGHT_AZIM_DEG, SHEET_LIGHT_ALT_DEG = 300.0, 50.0  # light from upper left: tells faces apart
-ISO_ELEV_DEG = math.degrees(math.atan(1.0 / math.sqrt(2.0)))  # looks along a cube diagonal
-ISO_AZIM_DEG = 45.0
-VISUAL_COLOUR_RGB = (170, 170, 180)
-OBJECT_SPACING_RADII = 3.0  # grid pitch of the object-set recording, in bounding radii
-
-
-# --------------------------------------------------------------------------- colours
-
-
-def distinct_colour(index: int) -> tuple[int, int, int]:
-    """An RGB colour (0-255) per integer, with hues far apart for consecutive integers."""
-    hue = (index * GOLDEN_RATIO_CONJUGATE) % 1.0
-    r, g, b = colorsys.hsv_to_rgb(hue, 0.75, 0.95)
-    return (round(r * 255), round(g * 255), round(b * 255))
-
-
-def _visual_mesh(asset: ObjectAsset, colour) -> rr.Mesh3D:
-    """An object's visual mesh as a rerun Mesh3D with smooth normals."""
-    return rr.Mesh3D(
-        vertex_positions=asset.visual_vertices.astype(np.float32),
-        triangle_indices=asset.visual_faces,
-        vertex_normals=_normals(asset.visual_vertices, asset.visual_faces),
-        albedo_factor=colour,
-    )
-
-
-def _normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """Vertex normals, so that rerun shades the meshes instead of drawing flat silhouettes."""
-    return np.asarray(trimesh.Trimesh(vertices, faces, process=False).vertex_normals, np.float32)
 
 
 # --------------------------------------------------------------------------- reading a scene
@@ -161,9 +120,9 @@ def load_scene(dataset_dir: Path, scene_index: int) -> SceneData:
     dataset_dir = Path(dataset_dir)
     meta = _read_json(dataset_dir / "dataset.json", "dataset metadata")
     split, image, anns = _find_image(dataset_dir, scene_index)
-    scene_file = image.get("scene_file", f"scenes/{scene_index:06d}.json")
+    scene_file = image.get("scene_file", f"scenes/{scene_stem(scene_index)}.json")
     scene = _read_json(dataset_dir / scene_file, f"scene {scene_index}")
-    depth_path = dataset_dir / image.get("depth_file", image["file_name"])
+    depth_path = dataset_dir / image["file_name"]  # a COCO image's file is its depth PNG
     png = cv2.imread(str(depth_path), cv2.IMREAD_UNCHANGED)
     if png is None or png.dtype != np.uint16 or png.ndim != 2:
         raise DatasetError(
@@ -184,13 +143,7 @@ def load_scene(dataset_dir: Path, scene_index: int) -> SceneData:
 
 def instance_masks(scene: SceneData) -> dict[int, np.ndarray]:
     """instance id -> (H, W) bool mask of every annotated instance, decoded from its RLE."""
-    masks = {}
-    with warnings.catch_warnings():
-        # pycocotools' decode trips a harmless numpy 2 "copy keyword" DeprecationWarning.
-        warnings.simplefilter("ignore", DeprecationWarning)
-        for ann in scene.annotations:
-            masks[int(ann["instance_id"])] = mask_utils.decode(ann["segmentation"]).astype(bool)
-    return masks
+    return {int(a["instance_id"]): decode_mask(a["segmentation"]) for a in scene.annotations}
 
 
 def label_image(masks: dict[int, np.ndarray], shape: tuple[int, int]) -> np.ndarray:
@@ -350,13 +303,6 @@ def render_overlay(scene: SceneData) -> np.ndarray:
     return image
 
 
-def _write_png(path: Path, image: np.ndarray) -> None:
-    ok, buf = cv2.imencode(".png", image)
-    if not ok:
-        raise DatagenError(f"PNG encoding failed for {path}")
-    path.write_bytes(buf.tobytes())
-
-
 # --------------------------------------------------------------------------- scene recording
 
 
@@ -445,7 +391,7 @@ def _log_objects(rec: rr.RecordingStream, scene: SceneData, assets: dict[str, Ob
             rr.Transform3D(
                 translation=obj["position_m"], quaternion=rr.Quaternion(xyzw=[x, y, z, w])
             ),
-            _visual_mesh(asset, colour),
+            rerun_mesh(asset.visual_vertices, asset.visual_faces, colour),
             static=True,
         )
     if assets and as_points:
@@ -467,23 +413,11 @@ def _log_objects(rec: rr.RecordingStream, scene: SceneData, assets: dict[str, Ob
         )
 
 
-def _open_recording(application_id: str, recording_id: str, out: Path) -> rr.RecordingStream:
-    """A recording that streams to `out` only (never a viewer, never the network)."""
-    rec = rr.RecordingStream(application_id, recording_id=recording_id)
-    rec.save(out)
-    return rec
-
-
-def _close_recording(rec: rr.RecordingStream) -> None:
-    rec.flush()
-    rec.disconnect()  # writes the file's footer and closes it
-
-
 def record_scene(scene: SceneData, out_rrd: Path) -> Path:
     """Write a rerun recording of one scene: camera, depth, segmentation and object poses."""
     masks = instance_masks(scene)
     assets = _scene_assets(scene)
-    rec = _open_recording(
+    rec = open_recording(
         "push_to_see_view", f"{scene.meta.get('name', 'dataset')}-scene-{scene.index}", out_rrd
     )
     try:
@@ -491,7 +425,7 @@ def record_scene(scene: SceneData, out_rrd: Path) -> Path:
         _log_camera(rec, scene, masks)
         _log_objects(rec, scene, assets)
     finally:
-        _close_recording(rec)
+        close_recording(rec)
     return out_rrd
 
 
@@ -511,200 +445,6 @@ def view_scene(dataset_dir: Path, scene_index: int, out: Path | None = None) -> 
     scene = load_scene(dataset_dir, scene_index)
     out.parent.mkdir(parents=True, exist_ok=True)
     png = out.with_suffix(".png")
-    _write_png(png, render_overlay(scene))
+    write_png(png, render_overlay(scene))
     record_scene(scene, out)
     return [out, png]
-
-
-# --------------------------------------------------------------------------- object sets
-
-
-def sheet_grid(n_objects: int) -> tuple[int, int]:
-    """(rows, columns) of a contact sheet for `n_objects`: as square as possible."""
-    cols = max(1, math.ceil(math.sqrt(n_objects)))
-    return max(1, math.ceil(n_objects / cols)), cols
-
-
-def sheet_size_px(n_objects: int, title: str = "") -> tuple[int, int]:
-    """(width, height) in pixels of the PNG `contact_sheet` writes."""
-    rows, cols = sheet_grid(n_objects)
-    band = SHEET_TITLE_BAND_IN if title else 0.0
-    return round(cols * SHEET_CELL_IN * SHEET_DPI), round((rows * SHEET_CELL_IN + band) * SHEET_DPI)
-
-
-def _mass_text(mass_kg: float) -> str:
-    grams = mass_kg * 1000.0
-    return f"{grams:.1f} g" if grams < 10 else f"{grams:.0f} g"
-
-
-def _hull_faces(asset: ObjectAsset) -> tuple[np.ndarray, list[tuple[float, float, float]]]:
-    """Every hull triangle (T, 3, 3) with its hull's colour; the visual mesh, grey, when the
-    asset has no hulls."""
-    if not asset.hulls:
-        grey = tuple(c / 255 for c in VISUAL_COLOUR_RGB)
-        return asset.visual_vertices[asset.visual_faces], [grey] * len(asset.visual_faces)
-    triangles, colours = [], []
-    for h, (vertices, faces) in enumerate(asset.hulls):
-        triangles.append(np.asarray(vertices)[np.asarray(faces)])
-        colours += [tuple(c / 255 for c in distinct_colour(h))] * len(faces)
-    return np.concatenate(triangles), colours
-
-
-def _hull_count_text(n: int) -> str:
-    return f"{n} hull" if n == 1 else f"{n} hulls"
-
-
-def _cell_title(asset: ObjectAsset, extent_m: float) -> str:
-    return (
-        f"{asset.name}\n{_hull_count_text(len(asset.hulls))}, {_mass_text(asset.mass_kg)}, "
-        f"{extent_m * 1000:.0f} mm"
-    )
-
-
-def _draw_cell(ax, asset: ObjectAsset) -> float:  # ax: mpl_toolkits.mplot3d.Axes3D
-    """Draw an object's hulls into a 3D axes; returns the object's largest extent in metres."""
-    from matplotlib.colors import LightSource
-    from mpl_toolkits.mplot3d.art3d import Poly3DCollection
-
-    triangles, colours = _hull_faces(asset)
-    # One collection for all hulls: matplotlib depth-sorts faces within a collection only.
-    # Shaded by a light, else a one-hull box seen isometrically is one flat hexagon.
-    ax.add_collection3d(
-        Poly3DCollection(
-            triangles,
-            facecolors=colours,
-            edgecolors=(0, 0, 0, 0.35),
-            linewidths=0.3,
-            shade=True,
-            lightsource=LightSource(azdeg=SHEET_LIGHT_AZIM_DEG, altdeg=SHEET_LIGHT_ALT_DEG),
-        )
-    )
-    points = triangles.reshape(-1, 3)
-    centre = (points.min(axis=0) + points.max(axis=0)) / 2
-    half = max(float(np.ptp(points, axis=0).max()) / 2, 1e-6)
-    for axis, c in zip(("x", "y", "z"), centre, strict=True):
-        getattr(ax, f"set_{axis}lim")(c - half, c + half)
-    ax.set_box_aspect((1, 1, 1))
-    ax.set_proj_type("ortho")
-    ax.view_init(elev=ISO_ELEV_DEG, azim=ISO_AZIM_DEG)
-    ax.set_axis_off()
-    return 2 * half
-
-
-def contact_sheet(assets: Sequence[ObjectAsset], out_png: Path, title: str = "") -> Path:
-    """Write a grid PNG, one cell per object: its convex hulls in distinct colours (isometric
-    orthographic view, equal aspect), titled with name, hull count, mass in grams and largest
-    extent. The PNG is `sheet_size_px(len(assets), title)` pixels.
-
-    Raises:
-        ObjectSetError: `assets` is empty.
-    """
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    if not assets:
-        raise ObjectSetError("contact_sheet needs at least one object; the object set is empty")
-    rows, cols = sheet_grid(len(assets))
-    width_px, height_px = sheet_size_px(len(assets), title)
-    # A bare Figure on the Agg canvas: no pyplot global state, no GUI backend.
-    fig = Figure(figsize=(width_px / SHEET_DPI, height_px / SHEET_DPI), dpi=SHEET_DPI)
-    FigureCanvasAgg(fig)
-    band = SHEET_TITLE_BAND_IN * SHEET_DPI / height_px if title else 0.0
-    if title:
-        fig.text(0.5, 1.0 - band / 2, title, ha="center", va="center", fontsize=11)
-    # Cells placed by hand: a 3D axes' title would spill into the row above.
-    cell_w, cell_h = 1.0 / cols, (1.0 - band) / rows
-    for k, asset in enumerate(assets):
-        row, col = divmod(k, cols)
-        top = 1.0 - band - row * cell_h
-        ax = fig.add_axes(
-            (col * cell_w, top - cell_h, cell_w, cell_h * (1 - SHEET_CAPTION_FRACTION)),
-            projection="3d",
-        )
-        extent_m = _draw_cell(ax, asset)
-        fig.text(
-            (col + 0.5) * cell_w,
-            top - 0.02 * cell_h,
-            _cell_title(asset, extent_m),
-            ha="center",
-            va="top",
-            fontsize=8,
-        )
-    out_png = Path(out_png)
-    out_png.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out_png, dpi=SHEET_DPI, format="png")
-    return out_png
-
-
-def record_object_set(assets: Sequence[ObjectAsset], out_rrd: Path) -> Path:
-    """Write a rerun recording of an object set on a grid: each object's visual mesh (grey)
-    with its convex hulls (each its own colour) beside it, and a label below."""
-    out_rrd = Path(out_rrd)
-    out_rrd.parent.mkdir(parents=True, exist_ok=True)
-    radius = max((a.bounding_radius_m for a in assets), default=0.05) or 0.05
-    pitch = OBJECT_SPACING_RADII * radius
-    _, cols = sheet_grid(len(assets))
-    rec = _open_recording("push_to_see_objects", "object-set", out_rrd)
-    try:
-        rec.log("objects", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
-        for k, asset in enumerate(assets):
-            row, col = divmod(k, cols)
-            base = f"objects/{k:03d}_{asset.name}"
-            # Two pitches per column: the visual mesh on the left, its hulls on the right.
-            rec.log(
-                base, rr.Transform3D(translation=[2 * col * pitch, -row * pitch, 0.0]), static=True
-            )
-            rec.log(
-                f"{base}/visual",
-                _visual_mesh(asset, VISUAL_COLOUR_RGB),
-                static=True,
-            )
-            rec.log(f"{base}/hulls", rr.Transform3D(translation=[pitch, 0.0, 0.0]), static=True)
-            for h, (vertices, faces) in enumerate(asset.hulls):
-                rec.log(
-                    f"{base}/hulls/{h:02d}",
-                    rr.Mesh3D(
-                        vertex_positions=np.asarray(vertices, np.float32),
-                        triangle_indices=np.asarray(faces),
-                        vertex_normals=_normals(np.asarray(vertices), np.asarray(faces)),
-                        albedo_factor=distinct_colour(h),
-                    ),
-                    static=True,
-                )
-            caption = (
-                f"{asset.name}: {_hull_count_text(len(asset.hulls))}, {_mass_text(asset.mass_kg)}"
-            )
-            rec.log(
-                f"{base}/label",
-                rr.Points3D(
-                    [[pitch / 2, -pitch / 2, 0.0]],
-                    labels=[caption],
-                    radii=radius / 50,
-                ),
-                static=True,
-            )
-    finally:
-        _close_recording(rec)
-    return out_rrd
-
-
-def show_object_set(name: str, objects_run_dir: Path, out_png: Path) -> list[Path]:
-    """Write the contact sheet of the object set decomposed in `objects_run_dir` to `out_png`
-    and its rerun recording beside it (same stem, .rrd). Returns both paths.
-
-    Raises:
-        ObjectSetError: the run folder is incomplete, or it holds another set than `name`.
-    """
-    objects_run_dir = Path(objects_run_dir)
-    out_png = Path(out_png)
-    index_path = objects_run_dir / "objects.json"
-    assets = load_assets(objects_run_dir)  # raises ObjectSetError when the run is incomplete
-    made_from = json.loads(index_path.read_text("utf-8")).get("set", name)
-    if made_from != name:
-        raise ObjectSetError(
-            f"{objects_run_dir} holds object set '{made_from}', not '{name}'; pass the run folder "
-            f"of '{name}' (run `pipelines run objects --set objects.set={name}`)."
-        )
-    sheet = contact_sheet(assets, out_png, title=f"object set '{name}': {len(assets)} objects")
-    recording = record_object_set(assets, out_png.with_suffix(".rrd"))
-    return [sheet, recording]

@@ -1,0 +1,111 @@
+"""The policies the benchmark and `pipelines play` run, by name: the baselines and trained
+Push-DQN networks (acting greedily, epsilon 0).
+
+Kept out of pushdqn.policy (the network, which training fingerprints) so that an edit here does
+not throw away a trained Q-network.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from common.files import file_sha256
+from pushdqn.actions import Policy, Push
+from pushdqn.errors import BenchmarkError, CheckpointError
+
+BASELINE_LABELS = {
+    "heuristic": "Heuristic (highest point)",
+    "random": "Random",
+    "vpg-heuristic": "VPG push heuristic",
+}
+
+
+@dataclass(frozen=True)
+class PolicySpec:
+    spec: str  # as configured: heuristic, random, vpg-heuristic, dqn, dqn:PATH
+    slug: str  # folder and table name
+    label: str
+    checkpoint: Path | None  # the Q-network of a dqn policy
+
+    @property
+    def deterministic(self) -> bool:
+        # Greedy over a Q-map: the same heap gives the same episode. The baselines draw at random.
+        return self.checkpoint is not None
+
+
+def policy_spec(spec: str, dqn_checkpoint: Path | None = None) -> PolicySpec:
+    """Resolve a policy name; `dqn` means `dqn_checkpoint` (the train-pushdqn run's network).
+    A `dqn:PATH` checkpoint is read here, so a bad file fails before any worker starts."""
+    from pushdqn.baselines import BASELINES
+
+    if spec in BASELINES:
+        return PolicySpec(spec, spec, BASELINE_LABELS.get(spec, spec), None)
+    if spec == "dqn":
+        if dqn_checkpoint is None:
+            raise BenchmarkError(
+                "policy 'dqn' needs a trained Q-network: run it through `pipelines run "
+                "eval-pushdqn` (which trains one) or name one as 'dqn:PATH/TO/last.pt'"
+            )
+        return PolicySpec(spec, "dqn", "Push-DQN", Path(dqn_checkpoint))
+    if spec.startswith("dqn:"):
+        path = Path(spec[4:]).expanduser()
+        check_q_checkpoint(path, spec)
+        # Named by content: a retrained or overwritten last.pt gets a folder of its own.
+        slug = f"dqn-{file_sha256(path)[:8]}"
+        return PolicySpec(spec, slug, f"Push-DQN ({path.parent.parent.name})", path)
+    names = ", ".join([*BASELINES, "dqn", "dqn:CHECKPOINT"])
+    raise BenchmarkError(f"unknown policy {spec!r}: use one of {names}")
+
+
+def check_q_checkpoint(path: Path, spec: str) -> None:
+    """Fail here, not in a worker: the file must be a current train-pushdqn checkpoint."""
+    from pushdqn.checkpoint import load_checkpoint
+
+    try:
+        load_checkpoint(path)
+    except CheckpointError as exc:
+        raise CheckpointError(f"policy {spec!r}: {exc}") from None
+
+
+class QPolicy:
+    """Push-DQN at evaluation: the greedy push of the Q-map (epsilon 0)."""
+
+    def __init__(self, checkpoint: Path, device: str = "auto", name: str = "dqn") -> None:
+        from common.torch_runtime import resolve_device, resolve_precision
+        from pushdqn.checkpoint import load_checkpoint
+        from pushdqn.policy import PushQNet
+
+        self.name = name
+        self.device = resolve_device(device)
+        state = load_checkpoint(checkpoint, map_location=self.device)
+        # The precision it acted with in training (bf16 and fp32 can pick different argmaxes).
+        trained = state.get("config", {}).get("precision", "auto")
+        self.precision = resolve_precision(trained, self.device)
+        self.net = PushQNet(state["trunk"]).to(self.device)
+        self.net.load_state_dict(state["net"])
+        self.net.eval()
+        self.trained_iterations = int(state.get("iteration", 0))
+
+    def act(self, observation: Mapping[str, np.ndarray], rng: np.random.Generator) -> Push:
+        import torch
+
+        from common.torch_runtime import autocast
+        from pushdqn.train import greedy_push
+
+        colour = torch.from_numpy(np.ascontiguousarray(observation["colour"]))[None]
+        height = torch.from_numpy(np.ascontiguousarray(observation["height_m"]))[None]
+        with torch.no_grad(), autocast(self.device, self.precision):
+            q = self.net(colour.to(self.device), height.to(self.device))[0]
+        return greedy_push(q.float())
+
+
+def make_policy(spec: PolicySpec, device: str = "auto") -> Policy:
+    from pushdqn.baselines import BASELINES
+
+    if spec.checkpoint is not None:
+        return QPolicy(spec.checkpoint, device, spec.slug)
+    return BASELINES[spec.spec]

@@ -1,0 +1,76 @@
+"""The benchmark folder on disk: one JSON record per finished episode, and benchmark.json, the
+identity of the benchmark whose episodes the folder holds.
+
+A record is written last and atomically, so a record that reads back means a finished episode;
+one that does not (missing, or cut short) is run again. Resuming into a folder whose identity
+differs is refused: it would mix two benchmarks' episodes in one table.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+from common.files import write_text_atomic
+from pushdqn.errors import BenchmarkError
+from pushdqn.eval_plan import Copies, Job
+
+IDENTITY_FILE = "benchmark.json"
+
+
+def write_json(path: Path, obj: Any) -> None:
+    write_text_atomic(path, json.dumps(obj) + "\n")
+
+
+def read_record(path: Path) -> dict | None:
+    """The JSON in `path`, or None when it is missing or unreadable (a write cut short)."""
+    try:
+        return json.loads(Path(path).read_text("utf-8"))
+    except (OSError, json.JSONDecodeError):
+        return None
+
+
+def pending(jobs: list[Job], out_dir: Path) -> list[Job]:
+    """The jobs without a readable record in out_dir."""
+    return [job for job in jobs if read_record(job.path(out_dir)) is None]
+
+
+def collect(jobs: list[Job], copies: Copies, out_dir: Path) -> list[dict]:
+    """Every counted episode, in plan order: run episodes as recorded, copies of a deterministic
+    policy's episodes with their own episode number and source_episode naming the original."""
+    by_key = {}
+    for job in jobs:
+        record = read_record(job.path(out_dir))
+        if record is None:
+            raise BenchmarkError(f"episode record {job.path(out_dir)} is missing or unreadable")
+        by_key[(job.policy.slug, job.cell, job.episode)] = record
+    records = []
+    for (slug, cell, episode), source in copies.items():
+        record = dict(by_key[(slug, cell, source)])
+        record.update(episode=episode, source_episode=source)
+        records.append(record)
+    return records
+
+
+def check_identity(out_dir: Path, identity: Mapping[str, Any]) -> None:
+    """Write out_dir/benchmark.json, or check that the episodes already there were made with the
+    same scorer, policies, heaps and settings (resuming would otherwise mix two benchmarks)."""
+    path = Path(out_dir) / IDENTITY_FILE
+    plain = json.loads(json.dumps(identity, default=str))
+    before = read_record(path)
+    if before is None:
+        if (Path(out_dir) / "episodes").exists():
+            raise BenchmarkError(
+                f"{out_dir} holds episodes but no {IDENTITY_FILE}: it is not a benchmark folder "
+                "this version can resume; use another --out or delete the folder"
+            )
+        write_json(path, plain)
+        return
+    changed = sorted(k for k in plain.keys() | before.keys() if plain.get(k) != before.get(k))
+    if changed:
+        raise BenchmarkError(
+            f"{out_dir} holds episodes of another benchmark (different {', '.join(changed)}); "
+            "resuming would mix the two. Use another --out, or delete the folder to start over"
+        )

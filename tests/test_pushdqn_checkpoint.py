@@ -1,0 +1,77 @@
+"""The Push-DQN checkpoint format: a round trip, and a clear error for every file it cannot use."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from pushdqn.checkpoint import FORMAT, load_checkpoint, save_checkpoint
+from pushdqn.errors import CheckpointError, PushDQNError
+from pushdqn.policy import PushQNet
+
+
+def _state() -> dict:
+    torch.manual_seed(0)
+    return {
+        "net": PushQNet("light").state_dict(),
+        "trunk": "light",
+        "config": {"precision": "fp32"},
+        "iteration": 7,
+        "rng": {"numpy": np.random.default_rng(3).bit_generator.state},
+    }
+
+
+def test_a_checkpoint_reads_back_as_written_with_its_format(tmp_path):
+    state = _state()
+    save_checkpoint(tmp_path / "checkpoints" / "last.pt", state)
+    loaded = load_checkpoint(tmp_path / "checkpoints" / "last.pt")
+    assert loaded["format"] == FORMAT == "pushdqn-checkpoint/1"
+    assert set(loaded) == {"format", *state}
+    assert loaded["iteration"] == 7 and loaded["trunk"] == "light"
+    assert loaded["rng"] == state["rng"]
+    for key, tensor in state["net"].items():
+        assert torch.equal(loaded["net"][key], tensor), key
+
+
+def test_a_trained_network_acts_from_its_checkpoint(tmp_path):
+    from pushdqn.eval_policies import QPolicy
+
+    save_checkpoint(tmp_path / "last.pt", _state())
+    policy = QPolicy(tmp_path / "last.pt", device="cpu")
+    assert policy.trained_iterations == 7 and policy.precision == "fp32"
+    obs = {"colour": np.zeros((32, 32, 3), np.uint8), "height_m": np.zeros((32, 32), np.float32)}
+    push = policy.act(obs, np.random.default_rng(0))
+    assert 0 <= push.row < 32 and 0 <= push.col < 32
+
+
+def test_a_missing_checkpoint_says_how_to_make_one(tmp_path):
+    with pytest.raises(CheckpointError, match="no Q-network checkpoint .*train-pushdqn"):
+        load_checkpoint(tmp_path / "none.pt")
+
+
+def test_a_truncated_checkpoint_is_refused(tmp_path):
+    save_checkpoint(tmp_path / "last.pt", _state())
+    data = (tmp_path / "last.pt").read_bytes()
+    (tmp_path / "cut.pt").write_bytes(data[: len(data) // 2])
+    with pytest.raises(CheckpointError, match="cannot read Q-network checkpoint"):
+        load_checkpoint(tmp_path / "cut.pt")
+
+
+def test_a_foreign_file_is_refused_naming_what_to_use(tmp_path):
+    torch.save({"format": "maskrg-checkpoint/1", "model": {}}, tmp_path / "maskrg.pt")
+    with pytest.raises(CheckpointError, match="not a train-pushdqn checkpoint.*maskrg-checkpoint"):
+        load_checkpoint(tmp_path / "maskrg.pt")
+    torch.save(torch.zeros(3), tmp_path / "tensor.pt")
+    with pytest.raises(CheckpointError, match="a Tensor"):
+        load_checkpoint(tmp_path / "tensor.pt")
+
+
+def test_other_versions_are_refused_with_the_fix(tmp_path):
+    torch.save({"format": "pushdqn-checkpoint/0", **_state()}, tmp_path / "old.pt")
+    with pytest.raises(CheckpointError, match="format 'pushdqn-checkpoint/0'.*--force"):
+        load_checkpoint(tmp_path / "old.pt")
+    # Written before the format was versioned: the same keys, no "format".
+    torch.save(_state(), tmp_path / "unversioned.pt")
+    with pytest.raises(PushDQNError, match="before its format was versioned.*--force"):
+        load_checkpoint(tmp_path / "unversioned.pt")
