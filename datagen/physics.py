@@ -8,7 +8,16 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
+from datagen.config import params_from_config
 from datagen.scene import CompiledScene, activate, park_all
+
+# SettleParams field -> its DatagenConfig key, where the names differ.
+_SETTLE_KEYS = {
+    "linear_velocity_m_s": "settle_linear_velocity_m_s",
+    "angular_velocity_rad_s": "settle_angular_velocity_rad_s",
+    "max_steps_per_drop": "settle_max_steps",
+    "final_max_steps": "final_settle_max_steps",
+}
 
 SETTLE_CHECK_EVERY = 10  # steps between velocity checks: checking costs about as much as a step
 
@@ -27,15 +36,7 @@ class SettleParams:
 
     @classmethod
     def from_config(cls, cfg) -> SettleParams:
-        return cls(
-            linear_velocity_m_s=cfg.settle_linear_velocity_m_s,
-            angular_velocity_rad_s=cfg.settle_angular_velocity_rad_s,
-            max_steps_per_drop=cfg.settle_max_steps,
-            final_max_steps=cfg.final_settle_max_steps,
-            drop_clearance_m=cfg.drop_clearance_m,
-            drop_region_m=cfg.drop_region_m,
-            max_penetration_m=cfg.max_penetration_m,
-        )
+        return params_from_config(cls, cfg, _SETTLE_KEYS)
 
 
 @dataclass(frozen=True)

@@ -52,3 +52,20 @@ def make_scored_env(assets: list[Any], datagen_cfg: Any, spec: ScoredEnvSpec) ->
         success_threshold=spec.success_threshold,
     )
     return PushEnv(assets, dataclasses.replace(datagen_cfg, image_size=camera_px), scorer, env_cfg)
+
+
+def training_env_spec(cfg: Any, scorer_checkpoint: Path) -> ScoredEnvSpec:
+    """The scored environment of a [pushdqn] config: heaps, pushes, proposals, device and camera
+    from the keys of the same name; confidence and IoU at the condition's mask threshold (the
+    paper ties them together)."""
+    same_name = {
+        f.name: getattr(cfg, f.name)
+        for f in dataclasses.fields(ScoredEnvSpec)
+        if f.name not in ("scorer_checkpoint", "confidence", "iou")
+    }
+    return ScoredEnvSpec(
+        scorer_checkpoint=Path(scorer_checkpoint),
+        confidence=cfg.mask_threshold,
+        iou=cfg.mask_threshold,
+        **same_name,
+    )

@@ -6,24 +6,11 @@ from pathlib import Path
 
 
 def make_env(config, objects_dir: Path, checkpoint: Path):
-    """The training environment of a [pushdqn] config: the Mask-RG scorer at the condition's
-    thresholds (the paper ties confidence and IoU to the mask threshold), heaps of the set."""
+    """The training environment of a [pushdqn] config over the object set in `objects_dir`."""
     from datagen.objects import load_assets
-    from pushdqn.scoring import ScoredEnvSpec, make_scored_env
+    from pushdqn.scoring import make_scored_env, training_env_spec
 
-    cfg = config.pushdqn
-    spec = ScoredEnvSpec(
-        scorer_checkpoint=checkpoint,
-        confidence=cfg.mask_threshold,
-        iou=cfg.mask_threshold,
-        success_threshold=cfg.success_threshold,
-        max_pushes=cfg.max_pushes,
-        scorer_proposals=cfg.scorer_proposals,
-        camera_px=cfg.camera_px,
-        device=cfg.device,
-        min_objects=cfg.min_objects,
-        max_objects=cfg.max_objects,
-    )
+    spec = training_env_spec(config.pushdqn, checkpoint)
     return make_scored_env(load_assets(objects_dir), config.datagen, spec)
 
 

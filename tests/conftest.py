@@ -72,6 +72,17 @@ def tiny_datagen_config(**changes) -> DatagenConfig:
     return DatagenConfig(**base)
 
 
+def tiny_env(assets, score_fn, image_size: int, **env_config):
+    """A push environment over `assets` on a tiny_datagen_config camera of `image_size`, scored
+    by `score_fn`, with the EnvConfig fields given (4-6 objects unless said otherwise)."""
+    from pushdqn.env import EnvConfig, PushEnv
+
+    env_config = {"min_objects": 4, "max_objects": 6, **env_config}
+    return PushEnv(
+        assets, tiny_datagen_config(image_size=image_size), score_fn, EnvConfig(**env_config)
+    )
+
+
 def maskrg_dataset_overrides(root: Path) -> list[str]:
     """A pipeline config for a small blocks dataset Mask-RG tests train on: 16 scenes of 128^2
     with 5-8 blocks, split 8 / 4 / 4."""

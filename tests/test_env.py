@@ -10,9 +10,8 @@ import pytest
 
 from datagen.scene import activate, park_all
 from pushdqn.actions import Push
-from pushdqn.env import EnvConfig, PushEnv
 from pushdqn.heaps import heap_document, load_heap, save_heap
-from tests.conftest import tiny_datagen_config
+from tests.conftest import tiny_datagen_config, tiny_env
 
 
 def _no_score(depth_m, instance_ids, n_objects):
@@ -23,12 +22,7 @@ def _no_score(depth_m, instance_ids, n_objects):
 
 @pytest.fixture(scope="module")
 def env(blocks_assets):
-    e = PushEnv(
-        blocks_assets,
-        tiny_datagen_config(image_size=256),
-        _no_score,
-        EnvConfig(min_objects=4, max_objects=6, max_pushes=3),
-    )
+    e = tiny_env(blocks_assets, _no_score, image_size=256, max_pushes=3)
     yield e
     e.close()
 

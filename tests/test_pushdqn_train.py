@@ -15,11 +15,10 @@ import torch
 
 from pushdqn.checkpoint import load_checkpoint
 from pushdqn.config import PushDQNConfig
-from pushdqn.env import EnvConfig, PushEnv
 from pushdqn.policy import PushQNet
 from pushdqn.replay import PrioritizedReplay, StateStore, Transition
 from pushdqn.train import Learner, epsilon_at, train
-from tests.conftest import tiny_datagen_config
+from tests.conftest import tiny_env
 
 LOG = logging.getLogger("test")
 CFG = PushDQNConfig(
@@ -48,12 +47,7 @@ def _oracle(depth_m, instance_ids, n_objects):
 
 @pytest.fixture(scope="module")
 def env(blocks_assets):
-    e = PushEnv(
-        blocks_assets,
-        tiny_datagen_config(image_size=192),
-        _oracle,
-        EnvConfig(min_objects=4, max_objects=6, max_pushes=4, success_threshold=0.6),
-    )
+    e = tiny_env(blocks_assets, _oracle, image_size=192, max_pushes=4, success_threshold=0.6)
     yield e
     e.close()
 
