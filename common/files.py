@@ -5,18 +5,20 @@ over the target, so a reader sees the old file or the new one, never half of one
 kill -9 or a power cut; the folder is synced too where the file system allows, so the rename
 itself survives. A write that fails leaves the target as it was and no temporary file behind (a kill -9 can
 leave one, named `.<stem>.<random>.tmp<suffix>`, which is never mistaken for the target).
-Serialising (JSON with its format, PNG, npz) stays with the caller: only the file plumbing is
-shared.
+JSON has one writer here, in the format the caller asks for (readable with an indent, or
+compact); PNG and npz encoding stay with their callers.
 """
 
 from __future__ import annotations
 
 import hashlib
+import json
 import os
 import tempfile
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
+from typing import Any
 
 
 @contextmanager
@@ -49,6 +51,22 @@ def write_bytes_atomic(path: Path, data: bytes) -> None:
 
 def write_text_atomic(path: Path, text: str) -> None:
     write_bytes_atomic(path, text.encode("utf-8"))
+
+
+def write_json_atomic(
+    path: Path,
+    obj: Any,
+    indent: int | None = 2,
+    compact: bool = False,
+    newline: bool = True,
+    allow_nan: bool = False,
+) -> None:
+    """`obj` as JSON, atomically. Serialised before any file is touched, so a value that cannot
+    be written (numpy scalars, bytes, NaN unless allowed) raises TypeError or ValueError and
+    leaves `path` as it was. `compact` drops every optional space (datasets' COCO files)."""
+    separators = (",", ":") if compact else None
+    text = json.dumps(obj, indent=indent, separators=separators, allow_nan=allow_nan)
+    write_text_atomic(path, text + ("\n" if newline else ""))
 
 
 def file_sha256(path: Path) -> str:

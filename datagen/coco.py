@@ -8,7 +8,6 @@ with `build_coco`, write it with `write_json_atomic`, and merge the shards once 
 
 from __future__ import annotations
 
-import json
 import math
 import warnings
 from collections.abc import Mapping, Sequence
@@ -19,7 +18,7 @@ from typing import Any
 import numpy as np
 from pycocotools import mask as mask_utils
 
-from common.files import write_text_atomic
+from common import files as common_files
 from datagen.coco_rules import (
     CATEGORY,
     REQUIRED_IMAGE_KEYS,
@@ -281,12 +280,10 @@ def write_json_atomic(path: Path, obj: Any) -> None:
             left as it was.
         OSError: the folder does not exist or is not writable.
     """
-    path = Path(path)
     try:
-        text = json.dumps(obj, separators=(",", ":"), allow_nan=False)
+        common_files.write_json_atomic(path, obj, indent=None, compact=True, newline=False)
     except (TypeError, ValueError) as exc:
         raise CocoError(
             f"cannot write {path}: {exc}. Convert numpy values to Python int/float/list, "
             "bytes to str, and NaN to None first."
         ) from exc
-    write_text_atomic(path, text)

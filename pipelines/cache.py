@@ -1,4 +1,4 @@
-"""Fingerprints, code versions, atomic files and run locks.
+"""Fingerprints, package versions, JSON reading and run locks.
 
 A stage's fingerprint is the sha256 of canonical JSON over its name, its resolved config keys,
 its upstream fingerprints, extra input hashes, the code version of the packages it runs and the
@@ -18,7 +18,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
-from common.files import write_bytes_atomic
+from common.files import write_json_atomic
 from pipelines.errors import StageError
 
 
@@ -68,12 +68,6 @@ def package_versions(distributions: Iterable[str]) -> dict[str, str]:
 # --------------------------------------------------------------------------- atomic files
 
 
-def write_json_atomic(path: Path, obj: Any, indent: int | None = 2) -> None:
-    # Serialise first: a value that cannot be written must not touch the existing file.
-    text = json.dumps(obj, indent=indent, sort_keys=False, allow_nan=False)
-    write_bytes_atomic(path, (text + "\n").encode("utf-8"))
-
-
 def read_json(path: Path) -> Any | None:
     """The JSON in `path`, or None when the file does not exist."""
     try:
@@ -118,3 +112,6 @@ def exclusive_run(run_dir: Path, stage: str) -> Iterator[None]:
         yield
     finally:
         os.close(fd)
+
+
+__all__ = ["canonical_json", "fingerprint", "package_versions", "read_json", "write_json_atomic"]

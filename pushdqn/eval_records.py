@@ -13,7 +13,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from common.files import write_text_atomic
+from common.files import write_json_atomic
 from pushdqn.errors import BenchmarkError
 from pushdqn.eval_plan import Copies, Job
 
@@ -21,7 +21,8 @@ IDENTITY_FILE = "benchmark.json"
 
 
 def write_json(path: Path, obj: Any) -> None:
-    write_text_atomic(path, json.dumps(obj) + "\n")
+    """A record as one line of JSON (NaN allowed: a metric can be undefined)."""
+    write_json_atomic(path, obj, indent=None, allow_nan=True)
 
 
 def read_record(path: Path) -> dict | None:

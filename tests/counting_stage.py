@@ -17,7 +17,8 @@ from pathlib import Path
 if __name__ == "__main__":  # importable from a bare `python tests/counting_stage.py`
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from pipelines import cache, runner  # noqa: E402
+from common.files import write_bytes_atomic
+from pipelines import runner  # noqa: E402
 from pipelines.config import Config  # noqa: E402
 
 STAGE = "count"
@@ -46,7 +47,7 @@ def write_items(ctx: runner.StageContext, delay_s: float = 0.0) -> None:
         if path.exists():
             continue
         time.sleep(delay_s)
-        cache.write_bytes_atomic(path, item_bytes(ctx.config.seed, i))
+        write_bytes_atomic(path, item_bytes(ctx.config.seed, i))
         ctx.report_progress(i + 1, N_ITEMS, "items")
 
 
