@@ -107,11 +107,22 @@ class DatagenConfig:
     max_scene_attempts: int = _help(
         8, "attempts (fresh derived seeds) before a scene is a hard error"
     )
+    sleep: bool = _help(
+        True,
+        "let resting objects sleep (MuJoCo island sleeping): a settled object costs nothing until "
+        "something touches it; false simulates every object every step",
+    )
+    sleep_tolerance: float = _help(
+        0.01,
+        "an object may sleep below this speed (MuJoCo's opt.sleep_tolerance: m/s, rotations "
+        "weighted by the object's size)",
+    )
 
     def __post_init__(self) -> None:
         if self.scenes < 1:
             raise ValueError(f"scenes must be >= 1, got {self.scenes}")
         _require_within(self, "image_size", 16, 4096)
+        _require_within(self, "sleep_tolerance", 1e-6, 0.1)
         if not 1 <= self.min_objects <= self.max_objects:
             raise ValueError(
                 f"need 1 <= min_objects <= max_objects, got {self.min_objects} and {self.max_objects}"

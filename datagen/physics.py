@@ -9,7 +9,7 @@ import mujoco
 import numpy as np
 
 from datagen.config import params_from_config
-from datagen.scene import CompiledScene, activate, park_all
+from datagen.scene import CompiledScene, activate, park_all, wake_all
 
 # SettleParams field -> its DatagenConfig key, where the names differ.
 _SETTLE_KEYS = {
@@ -137,7 +137,7 @@ def drop_and_settle(
             return HeapResult(tuple(active), False, "nan", total_steps, float("nan"), False)
     steps, settled = settle(scene, data, active, params, params.final_max_steps)
     total_steps += steps
-    mujoco.mj_forward(scene.model, data)  # contacts of the final state
+    wake_all(scene.model, data)  # every contact of the final state, sleeping bodies' included
     return _check(scene, data, tuple(active), params, total_steps, settled)
 
 

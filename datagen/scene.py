@@ -187,6 +187,10 @@ def build_spec(
             i = asset.inertia_kg_m2
             body.fullinertia = [i[0, 0], i[1, 1], i[2, 2], i[0, 1], i[0, 2], i[1, 2]]
             body.add_freejoint()
+            # Compiled parked: MuJoCo only computes gravity compensation in a model compiled with
+            # some (ngravcomp > 0), so park_all's gravcomp = 1 keeps parked bodies still (and
+            # asleep, with sleeping on) instead of falling for ever out of sight.
+            body.gravcomp = 1.0
             for h, hull_name in enumerate(hull_names):
                 geom = body.add_geom()
                 geom.name = f"{body.name}_hull{h}"
@@ -272,12 +276,48 @@ def park_all(scene: CompiledScene, data: mujoco.MjData) -> None:
         model.body_gravcomp[inst.body_id] = 1.0
 
 
+def set_sleep(model: mujoco.MjModel, tolerance: float | None) -> None:
+    """Turn MuJoCo's island sleeping on at `tolerance` (opt.sleep_tolerance), or off (None)."""
+    if tolerance is None:
+        model.opt.enableflags &= ~int(mujoco.mjtEnableBit.mjENBL_SLEEP)
+    else:
+        model.opt.enableflags |= int(mujoco.mjtEnableBit.mjENBL_SLEEP)
+        model.opt.sleep_tolerance = tolerance
+
+
+def wake(scene: CompiledScene, data: mujoco.MjData, index: int) -> None:
+    """Wake instance `index` (and the sleeping island it belongs to) if it sleeps. MuJoCo wakes
+    a sleeping body on contact with an awake one or on an applied force, not when its pose is
+    set by hand: a vanishing applied force (1e-300 N, removed before any step) makes the next
+    mj_forward wake it and update its sleep bookkeeping."""
+    inst = scene.instances[index]
+    if data.tree_asleep[scene.model.body_treeid[inst.body_id]] < 0:
+        return  # awake (always, with sleeping off)
+    data.qfrc_applied[inst.qvel_adr] = 1e-300
+    mujoco.mj_forward(scene.model, data)
+    data.qfrc_applied[inst.qvel_adr] = 0.0
+
+
+def wake_all(model: mujoco.MjModel, data: mujoco.MjData) -> None:
+    """Wake every body and recompute the derived state (mj_forward), so that contacts between
+    sleeping bodies, which MuJoCo does not collide, are all present (e.g. to measure
+    penetration). With sleeping off this is just mj_forward."""
+    flags = model.opt.enableflags
+    model.opt.enableflags = flags & ~int(mujoco.mjtEnableBit.mjENBL_SLEEP)  # forward wakes all
+    try:
+        mujoco.mj_forward(model, data)
+    finally:
+        model.opt.enableflags = flags
+
+
 def activate(
     scene: CompiledScene, data: mujoco.MjData, index: int, pos: np.ndarray, quat: np.ndarray
 ) -> None:
-    """Bring instance `index` into the world at `pos` (m) with orientation `quat` (w, x, y, z), at rest."""
+    """Bring instance `index` into the world at `pos` (m) with orientation `quat` (w, x, y, z),
+    at rest and awake."""
     model = scene.model
     inst = scene.instances[index]
+    wake(scene, data, index)
     hulls = list(inst.hull_geoms)
     model.geom_contype[hulls] = scene.hull_contype[hulls]
     model.geom_conaffinity[hulls] = scene.hull_conaffinity[hulls]

@@ -24,11 +24,25 @@ from datagen.errors import SimulationError
 from datagen.objects import ObjectAsset
 from datagen.poses import PlacedPose, pose_entry
 from datagen.render import Frame, SceneRenderer
-from datagen.scene import CameraSpec, SpecHook, activate, compile_scene, park_all, pose_of
+from datagen.scene import (
+    CameraSpec,
+    SpecHook,
+    activate,
+    compile_scene,
+    park_all,
+    pose_of,
+    set_sleep,
+)
 
 # What get/set of the simulation state covers: everything mj_step reads, warm starts included,
 # so a restored heap continues exactly as the original would have.
 STATE_SPEC = mujoco.mjtState.mjSTATE_INTEGRATION
+# MuJoCo's state vectors leave out who sleeps, and a sleeping body moves differently from an
+# awake one: the snapshot carries the sleep state (the source, tree_asleep, and what MuJoCo
+# derives from it) after the integration state.
+SLEEP_ARRAYS = ("tree_asleep", "tree_awake", "body_awake", "body_awake_ind", "parent_awake_ind")
+SLEEP_ARRAYS += ("dof_awake_ind",)
+SLEEP_COUNTS = ("ntree_awake", "nbody_awake", "nparent_awake", "nv_awake")
 
 
 def scene_rng(seed: int, index: int, attempt: int) -> np.random.Generator:
@@ -72,6 +86,7 @@ class HeapSim:
         self.scene = compile_scene(
             assets, camera_of(cfg), cfg.workspace_size_m, cfg.timestep_s, extend=extend
         )
+        set_sleep(self.scene.model, cfg.sleep_tolerance if cfg.sleep else None)
         self.data = mujoco.MjData(self.scene.model)
         self.renderer = SceneRenderer(self.scene)
         self.params = physics.SettleParams.from_config(cfg)
@@ -136,15 +151,28 @@ class HeapSim:
     # ------------------------------------------------------------------ state
 
     def get_state(self) -> np.ndarray:
-        """The full simulation state (see STATE_SPEC); the heap is `active`."""
-        model = self.scene.model
+        """The full simulation state (see STATE_SPEC) followed by the sleep state (see
+        SLEEP_ARRAYS); the heap is `active`."""
+        model, data = self.scene.model, self.data
         state = np.empty(mujoco.mj_stateSize(model, STATE_SPEC))
-        mujoco.mj_getState(model, self.data, state, STATE_SPEC)
-        return state
+        mujoco.mj_getState(model, data, state, STATE_SPEC)
+        sleep = [getattr(data, name) for name in SLEEP_ARRAYS]
+        counts = np.array([getattr(data, name) for name in SLEEP_COUNTS])
+        return np.concatenate([state, *sleep, counts]).astype(np.float64)
+
+    def _set_sleep_state(self, values: np.ndarray) -> None:
+        data, start = self.data, 0
+        for name in SLEEP_ARRAYS:
+            array = getattr(data, name)
+            array[:] = values[start : start + array.size].astype(np.int32)
+            start += array.size
+        for name, value in zip(SLEEP_COUNTS, values[start:], strict=True):
+            setattr(data, name, int(value))
 
     def set_state(self, state: np.ndarray, active: Sequence[int]) -> None:
         """Restore a get_state() snapshot of the heap `active`."""
         model, data = self.scene.model, self.data
+        state, sleep = np.split(np.asarray(state), [mujoco.mj_stateSize(model, STATE_SPEC)])
         # Which instances collide and feel gravity lives in the model, not in the state: park
         # everything, then bring the heap's instances back at their snapshot poses.
         park_all(self.scene, data)
@@ -158,4 +186,8 @@ class HeapSim:
             data.qvel[adr : adr + 6] = vel
         # park_all's reset and activate touched the state: set it again, exactly.
         mujoco.mj_setState(model, data, state, STATE_SPEC)
+        # MuJoCo skips the kinematics of sleeping bodies: compute every body's pose while all are
+        # awake, then put the sleepers back to sleep.
+        mujoco.mj_forward(model, data)
+        self._set_sleep_state(sleep)
         mujoco.mj_forward(model, data)
