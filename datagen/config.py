@@ -107,10 +107,21 @@ class DatagenConfig:
     max_scene_attempts: int = _help(
         8, "attempts (fresh derived seeds) before a scene is a hard error"
     )
+    # Off by default: under MuJoCo's soft contacts a heap of non-convex parts keeps creeping
+    # (~2 mm/s, measured), so a strict proof rejects most of them and a loose one proves nothing;
+    # sleeping without the proof froze an object balanced on an edge (README, Physics speed).
+    rest_window_s: float = _help(
+        0.0,
+        "watch a finished heap this long, every object awake, to prove it is at rest (0: off)",
+    )
+    rest_max_drift_m: float = _help(
+        2e-4, "... no object may move more than this in the window (else it settles on)"
+    )
+    rest_max_turn_deg: float = _help(0.2, "... nor turn more than this")
     sleep: bool = _help(
-        True,
+        False,
         "let resting objects sleep (MuJoCo island sleeping): a settled object costs nothing until "
-        "something touches it; false simulates every object every step",
+        "something touches it (3.4x faster heaps of parts, measured); use with rest_window_s",
     )
     sleep_tolerance: float = _help(
         0.01,
@@ -123,6 +134,9 @@ class DatagenConfig:
             raise ValueError(f"scenes must be >= 1, got {self.scenes}")
         _require_within(self, "image_size", 16, 4096)
         _require_within(self, "sleep_tolerance", 1e-6, 0.1)
+        _require_within(self, "rest_window_s", 0.0, 5.0)
+        _require_within(self, "rest_max_drift_m", 1e-6, 0.01)
+        _require_within(self, "rest_max_turn_deg", 1e-3, 10.0)
         if not 1 <= self.min_objects <= self.max_objects:
             raise ValueError(
                 f"need 1 <= min_objects <= max_objects, got {self.min_objects} and {self.max_objects}"

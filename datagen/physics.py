@@ -33,6 +33,9 @@ class SettleParams:
     drop_clearance_m: float
     drop_region_m: float
     max_penetration_m: float
+    rest_window_s: float
+    rest_max_drift_m: float
+    rest_max_turn_deg: float
 
     @classmethod
     def from_config(cls, cfg) -> SettleParams:
@@ -137,8 +140,56 @@ def drop_and_settle(
             return HeapResult(tuple(active), False, "nan", total_steps, float("nan"), False)
     steps, settled = settle(scene, data, active, params, params.final_max_steps)
     total_steps += steps
+    if settled and params.rest_window_s > 0:
+        steps, settled = prove_rest(scene, data, active, params, params.final_max_steps)
+        total_steps += steps
     wake_all(scene.model, data)  # every contact of the final state, sleeping bodies' included
     return _check(scene, data, tuple(active), params, total_steps, settled)
+
+
+def _poses(scene: CompiledScene, data: mujoco.MjData, active: Sequence[int]) -> np.ndarray:
+    adr = np.array([scene.instances[i].qpos_adr for i in active])
+    return data.qpos[adr[:, None] + np.arange(7)].copy()
+
+
+def _largest_motion(before: np.ndarray, after: np.ndarray) -> tuple[float, float]:
+    """Largest displacement (m) and rotation (degrees) between two pose arrays (n x 7)."""
+    drift = float(np.linalg.norm(after[:, :3] - before[:, :3], axis=1).max())
+    cos_half = np.clip(np.abs(np.sum(after[:, 3:] * before[:, 3:], axis=1)), 0.0, 1.0)
+    return drift, float(np.degrees(2.0 * np.arccos(cos_half)).max())
+
+
+def prove_rest(
+    scene: CompiledScene,
+    data: mujoco.MjData,
+    active: Sequence[int],
+    params: SettleParams,
+    max_steps: int,
+) -> tuple[int, bool]:
+    """Watch the heap, every object awake, over windows of rest_window_s until one in which no
+    object moves more than rest_max_drift_m nor turns more than rest_max_turn_deg, or
+    `max_steps` run out. Speed tolerances alone accept a heap still creeping, and a sleeping
+    object can be balanced on an edge; this is the proof a dataset's heap is at rest.
+    Returns (steps taken, at rest)."""
+    model = scene.model
+    window = max(1, round(params.rest_window_s / model.opt.timestep))
+    flags = model.opt.enableflags
+    model.opt.enableflags = flags & ~int(mujoco.mjtEnableBit.mjENBL_SLEEP)  # everything awake
+    try:
+        steps = 0
+        while steps + window <= max_steps:
+            before = _poses(scene, data, active)
+            for _ in range(window):
+                mujoco.mj_step(model, data)
+            steps += window
+            if not np.all(np.isfinite(data.qpos)):
+                return steps, False
+            drift, turn = _largest_motion(before, _poses(scene, data, active))
+            if drift <= params.rest_max_drift_m and turn <= params.rest_max_turn_deg:
+                return steps, True
+        return steps, False
+    finally:
+        model.opt.enableflags = flags
 
 
 def _check(

@@ -1,0 +1,156 @@
+"""Sleeping bodies (datagen.sleep): heaps are truly at rest, penetration is measured between
+sleeping bodies too, a snapshot keeps who sleeps, and a push wakes what it touches."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import mujoco
+import numpy as np
+import pytest
+
+from datagen import physics
+from datagen.poses import PlacedPose
+from datagen.scene import pose_of, wake_all
+from datagen.sim import HeapSim
+from pushdqn.actions import Push
+from tests.conftest import tiny_datagen_config
+
+REST_S = 1.0
+MAX_DRIFT_M = 1e-3  # the issue's bound: a heap at rest moves less than 1 mm ...
+MAX_TURN_DEG = 1.0  # ... and turns less than 1 degree in a second of awake simulation
+
+
+SLEEPING = {"sleep": True, "rest_window_s": 0.25}
+
+
+@pytest.fixture(scope="module")
+def sim(blocks_assets):
+    s = HeapSim(blocks_assets, tiny_datagen_config(image_size=96, **SLEEPING))
+    yield s
+    s.close()
+
+
+def _instances(scene, name: str) -> list[int]:
+    return [
+        i for i, inst in enumerate(scene.instances) if scene.assets[inst.asset_index].name == name
+    ]
+
+
+def _asleep(sim_or_env, index: int) -> bool:
+    scene, data = sim_or_env.scene, sim_or_env.data
+    return bool(data.tree_asleep[scene.model.body_treeid[scene.instances[index].body_id]] >= 0)
+
+
+def _step(model, data, seconds: float) -> None:
+    for _ in range(round(seconds / model.opt.timestep)):
+        mujoco.mj_step(model, data)
+
+
+def _turn_deg(q0: np.ndarray, q1: np.ndarray) -> float:
+    return float(np.degrees(2 * np.arccos(min(1.0, abs(float(np.dot(q0, q1)))))))
+
+
+@pytest.mark.parametrize("index", [0, 1, 2])
+def test_a_heap_made_with_sleeping_is_at_rest_when_everything_wakes(sim, index):
+    assert sim.cfg.sleep
+    heap = sim.random_heap(seed=3, index=index)
+    model, data = sim.scene.model, sim.data
+    before = [pose_of(sim.scene, data, i) for i in sim.active]
+    flags = model.opt.enableflags
+    model.opt.enableflags = flags & ~int(mujoco.mjtEnableBit.mjENBL_SLEEP)  # all awake
+    try:
+        wake_all(model, data)
+        _step(model, data, REST_S)
+    finally:
+        model.opt.enableflags = flags
+    after = [pose_of(sim.scene, data, i) for i in sim.active]
+    drift = max(
+        float(np.linalg.norm(p1 - p0)) for (p0, _), (p1, _) in zip(before, after, strict=True)
+    )
+    turn = max(_turn_deg(q0, q1) for (_, q0), (_, q1) in zip(before, after, strict=True))
+    assert heap.result.ok
+    assert drift < MAX_DRIFT_M and turn < MAX_TURN_DEG, (drift, turn)
+
+
+def test_penetration_between_sleeping_bodies_is_measured_and_rejects_the_heap(sim):
+    first, second = _instances(sim.scene, "cube")[:2]
+    sim.place([_pose(first, (0.0, 0.0)), _pose(second, (0.08, 0.0))])
+    model, data = sim.scene.model, sim.data
+    _step(model, data, 0.5)
+    assert _asleep(sim, first) and _asleep(sim, second)
+    # Push the second cube 5 mm into the first while both sleep: the final check, made with
+    # every body awake, measures it and rejects the heap.
+    data.qpos[sim.scene.instances[second].qpos_adr] = 0.045
+    wake_all(model, data)
+    assert physics.max_penetration(data) == pytest.approx(0.005, abs=0.0015)
+    result = physics._check(sim.scene, data, (first, second), sim.params, 0, True)
+    assert (result.ok, result.reason) == (False, "penetration")
+
+
+def _pose(index: int, xy: tuple[float, float], z_m: float = 0.025) -> PlacedPose:
+    """An upright 5 cm cube resting at `z_m` (its centre)."""
+    return PlacedPose(index, np.array([*xy, z_m]), np.array([1.0, 0.0, 0.0, 0.0]))
+
+
+def test_sleeping_is_off_by_default_and_parked_bodies_sleep_when_on(blocks_assets):
+    cfg = tiny_datagen_config()
+    assert not cfg.sleep and cfg.rest_window_s == 0
+    for sleep in (False, True):
+        heap_sim = HeapSim(blocks_assets, dataclasses.replace(cfg, sleep=sleep))
+        try:
+            heap_sim.random_heap(seed=3, index=0)
+            _step(heap_sim.scene.model, heap_sim.data, 0.2)
+            parked = set(range(len(heap_sim.scene.instances))) - set(heap_sim.active)
+            asleep = {i for i in parked if _asleep(heap_sim, i)}
+            # Parked bodies are gravity-compensated: still, they sleep (all of them) when allowed.
+            assert asleep == (parked if sleep else set())
+        finally:
+            heap_sim.close()
+
+
+def test_the_rest_proof_waits_for_a_sliding_cube_to_stop(sim):
+    # A cube shoved along the table slides for a few steps, then friction stops it: the proof
+    # fails on the windows in which it slides and passes once it rests.
+    cube = _instances(sim.scene, "cube")[0]
+    sim.place([_pose(cube, (0.0, 0.0))])
+    data = sim.data
+    adr = sim.scene.instances[cube].qvel_adr
+    data.qvel[adr] = 0.3
+    params = dataclasses.replace(sim.params, rest_window_s=0.1)  # 20 steps
+    _, at_rest = physics.prove_rest(sim.scene, data, [cube], params, max_steps=20)
+    assert not at_rest  # it slid in the first window
+    steps, at_rest = physics.prove_rest(sim.scene, data, [cube], params, max_steps=1000)
+    assert at_rest and steps >= 20
+    assert np.abs(data.qvel[adr : adr + 6]).max() < 1e-3
+
+
+def test_a_push_wakes_the_stack_it_touches(blocks_assets, tmp_path):
+    from pushdqn.env import EnvConfig, PushEnv
+    from pushdqn.heaps import heap_document, save_heap
+
+    datagen_cfg = tiny_datagen_config(image_size=256, **SLEEPING)
+    env = PushEnv(blocks_assets, datagen_cfg, _no_score, EnvConfig(4, 6, max_pushes=3))
+    try:
+        bottom, top = _instances(env.scene, "cube")[:2]
+        env.sim.place([_pose(bottom, (0.0, 0.0)), _pose(top, (0.0, 0.0), z_m=0.075)])
+        path = tmp_path / "stack.json"
+        save_heap(path, heap_document(env.scene, env.data, [bottom, top], task="test"))
+        env.reset(options={"heap": path})
+        _step(env.scene.model, env.data, 0.5)
+        assert _asleep(env, bottom) and _asleep(env, top)
+        top_before, _ = pose_of(env.scene, env.data, top)
+        # From 4 cm left of the stack along +x: the pusher meets the bottom cube only.
+        row, col = env.workspace.world_to_cell(np.array(-0.04), np.array(0.0))
+        env.step(Push(int(row), int(col), 0).as_array())
+        top_after, _ = pose_of(env.scene, env.data, top)
+        assert np.linalg.norm(top_after - top_before) > 0.01  # carried along or knocked off
+    finally:
+        env.close()
+
+
+def _no_score(depth_m, instance_ids, n_objects):
+    from types import SimpleNamespace
+
+    score = SimpleNamespace(score=0.0, n_true=0, n_false_neg=n_objects)
+    return SimpleNamespace(score=score, prediction=None)
