@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
-from typing import TypeVar
+from typing import Literal, TypeVar
 
 T = TypeVar("T")
 
@@ -107,11 +107,15 @@ class DatagenConfig:
     max_scene_attempts: int = _help(
         8, "attempts (fresh derived seeds) before a scene is a hard error"
     )
-    # Off by default: under MuJoCo's soft contacts a heap of non-convex parts keeps creeping
-    # (~2 mm/s, measured), so a strict proof rejects most of them and a loose one proves nothing;
-    # sleeping without the proof froze an object balanced on an edge (README, Physics speed).
+    friction_cone: Literal["elliptic", "pyramidal"] = _help(
+        "elliptic",
+        "MuJoCo's friction cone (with pyramidal cones and impratio 1, heaps of parts kept creeping)",
+    )
+    impratio: float = _help(
+        50.0, "friction-to-normal impedance ratio (MuJoCo opt.impratio; higher: less slip)"
+    )
     rest_window_s: float = _help(
-        0.0,
+        0.25,
         "watch a finished heap this long, every object awake, to prove it is at rest (0: off)",
     )
     rest_max_drift_m: float = _help(
@@ -119,12 +123,12 @@ class DatagenConfig:
     )
     rest_max_turn_deg: float = _help(0.2, "... nor turn more than this")
     sleep: bool = _help(
-        False,
+        True,
         "let resting objects sleep (MuJoCo island sleeping): a settled object costs nothing until "
-        "something touches it (3.4x faster heaps of parts, measured); use with rest_window_s",
+        "something touches it; false simulates every object every step",
     )
     sleep_tolerance: float = _help(
-        0.01,
+        0.001,
         "an object may sleep below this speed (MuJoCo's opt.sleep_tolerance: m/s, rotations "
         "weighted by the object's size)",
     )
@@ -134,6 +138,7 @@ class DatagenConfig:
             raise ValueError(f"scenes must be >= 1, got {self.scenes}")
         _require_within(self, "image_size", 16, 4096)
         _require_within(self, "sleep_tolerance", 1e-6, 0.1)
+        _require_within(self, "impratio", 1.0, 1000.0)
         _require_within(self, "rest_window_s", 0.0, 5.0)
         _require_within(self, "rest_max_drift_m", 1e-6, 0.01)
         _require_within(self, "rest_max_turn_deg", 1e-3, 10.0)

@@ -40,6 +40,7 @@ STATE_SPEC = mujoco.mjtState.mjSTATE_INTEGRATION
 # MuJoCo's state vectors leave out who sleeps, and a sleeping body moves differently from an
 # awake one: the snapshot carries the sleep state (the source, tree_asleep, and what MuJoCo
 # derives from it) after the integration state.
+CONES = {"elliptic": mujoco.mjtCone.mjCONE_ELLIPTIC, "pyramidal": mujoco.mjtCone.mjCONE_PYRAMIDAL}
 SLEEP_ARRAYS = ("tree_asleep", "tree_awake", "body_awake", "body_awake_ind", "parent_awake_ind")
 SLEEP_ARRAYS += ("dof_awake_ind",)
 SLEEP_COUNTS = ("ntree_awake", "nbody_awake", "nparent_awake", "nv_awake")
@@ -86,7 +87,10 @@ class HeapSim:
         self.scene = compile_scene(
             assets, camera_of(cfg), cfg.workspace_size_m, cfg.timestep_s, extend=extend
         )
-        set_sleep(self.scene.model, cfg.sleep_tolerance if cfg.sleep else None)
+        model = self.scene.model
+        model.opt.cone = CONES[cfg.friction_cone]
+        model.opt.impratio = cfg.impratio
+        set_sleep(model, cfg.sleep_tolerance if cfg.sleep else None)
         self.data = mujoco.MjData(self.scene.model)
         self.renderer = SceneRenderer(self.scene)
         self.params = physics.SettleParams.from_config(cfg)

@@ -93,9 +93,9 @@ def _pose(index: int, xy: tuple[float, float], z_m: float = 0.025) -> PlacedPose
     return PlacedPose(index, np.array([*xy, z_m]), np.array([1.0, 0.0, 0.0, 0.0]))
 
 
-def test_sleeping_is_off_by_default_and_parked_bodies_sleep_when_on(blocks_assets):
+def test_parked_bodies_sleep_when_sleeping_is_on(blocks_assets):
     cfg = tiny_datagen_config()
-    assert not cfg.sleep and cfg.rest_window_s == 0
+    assert cfg.sleep and cfg.rest_window_s > 0  # the defaults
     for sleep in (False, True):
         heap_sim = HeapSim(blocks_assets, dataclasses.replace(cfg, sleep=sleep))
         try:
