@@ -1,10 +1,14 @@
-"""Datagen speed and quality: scenes/hour, time per phase, worker scaling, penetration.
+"""Datagen speed and quality: scenes/hour, time per phase, worker scaling, penetration, rest.
 
     .venv/bin/python benchmarks/datagen.py [--scenes 40] [--image-size 1024] [--set parts]
+        [--preset paper] [--out benchmarks/results/datagen_2vcpu_1024.json]
 
 Decomposes the object set through the `objects` stage (cached), then makes the same scenes
-(24-32 objects, seeds 0..N-1) once with one worker in this process and once with a pool of two,
-and prints one JSON document. Nothing here is asserted: the figures go into the README.
+(24-32 objects, seeds 0..N-1) with one worker in this process under each physics setting of
+PHYSICS (the generator before the physics-speed work, and today's defaults), then with a pool of
+two workers under today's defaults, and prints one JSON document: speeds compare only within it.
+For every heap it also measures rest: everything awake, one second more of simulation, the
+largest move and turn of any object. Nothing here is asserted: the figures go into the README.
 """
 
 from __future__ import annotations
@@ -19,26 +23,63 @@ sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__)
 import argparse
 import json
 import multiprocessing
-import os
-import platform
 import tempfile
 import time
 from dataclasses import replace
 
+import numpy as np
+
 import datagen  # noqa: F401  (GL backend before mujoco)
+from common.files import write_json_atomic
+from common.machine import machine
 from datagen import writer
 from datagen.generate import HeapWorker
+from datagen.scene import pose_of, wake_all
 from pipelines import config as config_mod
 from pipelines import runner
 from pipelines.stages import STAGES
 
+# The generator before the physics-speed work (pyramidal cones, every body awake, no rest
+# proof) and today's defaults, measured side by side.
+PHYSICS = {
+    "before": {"friction_cone": "pyramidal", "impratio": 1.0, "sleep": False, "rest_window_s": 0.0},
+    "today": {},
+}
+REST_CHECK_S = 1.0
 
-def _machine() -> dict:
+
+def _rest_motion(worker: HeapWorker) -> tuple[float, float]:
+    """Largest move (m) and turn (degrees) of any heap object in REST_CHECK_S of awake
+    simulation of the finished heap; the simulation state is put back afterwards."""
+    import mujoco  # after datagen, which picks the GL backend MuJoCo reads at import
+
+    model, data, scene = worker.scene.model, worker.data, worker.scene
+    saved = worker.get_state()
+    before = [pose_of(scene, data, i) for i in worker.active]
+    flags = model.opt.enableflags
+    model.opt.enableflags = flags & ~int(mujoco.mjtEnableBit.mjENBL_SLEEP)
+    try:
+        wake_all(model, data)
+        for _ in range(round(REST_CHECK_S / model.opt.timestep)):
+            mujoco.mj_step(model, data)
+        after = [pose_of(scene, data, i) for i in worker.active]
+    finally:
+        model.opt.enableflags = flags
+        worker.set_state(saved, worker.active)
+    move = max(float(np.linalg.norm(a[0] - b[0])) for a, b in zip(after, before, strict=True))
+    turn = max(
+        float(np.degrees(2 * np.arccos(min(1.0, abs(float(np.dot(a[1], b[1])))))))
+        for a, b in zip(after, before, strict=True)
+    )
+    return move, turn
+
+
+def _quantiles(values: list[float], scale: float = 1.0) -> dict:
+    v = np.asarray(values) * scale
     return {
-        "cpus": os.cpu_count(),
-        "processor": platform.processor() or platform.machine(),
-        "python": platform.python_version(),
-        "mujoco_gl": os.environ.get("MUJOCO_GL"),
+        "median": round(float(np.median(v)), 3),
+        "p90": round(float(np.quantile(v, 0.9)), 3),
+        "max": round(float(v.max()), 3),
     }
 
 
@@ -59,30 +100,46 @@ def _prepare(out: Path) -> None:
 
 
 def bench_one_worker(objects_dir: Path, cfg, shards, out: Path) -> dict:
+    """Make every shard's scenes in this process; rest is measured after each scene (outside
+    the timed phases)."""
     _prepare(out)
     t0 = time.perf_counter()
     worker = HeapWorker.from_objects_run(objects_dir, cfg, seed=0)
     setup = time.perf_counter() - t0
-    t0 = time.perf_counter()
+    moves, turns, stats, wall = [], [], [], 0.0
     for shard in shards:
-        worker.run_shard(shard, out)
-    wall = time.perf_counter() - t0
+        for index in shard.scene_indices:
+            t0 = time.perf_counter()
+            record, frame = worker.make_scene(index)
+            wall += time.perf_counter() - t0
+            move, turn = _rest_motion(worker)
+            moves.append(move)
+            turns.append(turn)
+            stats.append(
+                {
+                    "n_objects": len(record.objects),
+                    "heap_height_m": cfg.camera_height_m - float(np.nanmin(frame.depth_m)),
+                }
+            )
     worker.close()
     times = worker.times.as_dict()
-    n = times["scenes"]
+    n = len(moves)  # make_scene (not run_shard) ran: count the scenes here
     return {
         "workers": 1,
         "setup_s": round(setup, 3),
         "wall_s": round(wall, 3),
         "scenes_per_hour": round(n / wall * 3600, 1),
         "per_scene_s": {
-            k.removesuffix("_s"): round(times[k] / n, 4)
-            for k in ("physics_s", "render_s", "encode_s", "write_s")
+            k.removesuffix("_s"): round(times[k] / n, 4) for k in ("physics_s", "render_s")
         },
         "physics_steps_per_scene": round(times["steps"] / n, 1),
         "rejected_attempts": times["rejected"],
         "max_penetration_mm": round(times["max_penetration_m"] * 1000, 3),
         "mean_max_penetration_mm": round(times["mean_penetration_m"] * 1000, 3),
+        f"rest_{REST_CHECK_S:g}s_largest_move_mm": _quantiles(moves, 1000.0),
+        f"rest_{REST_CHECK_S:g}s_largest_turn_deg": _quantiles(turns),
+        "objects_per_scene_mean": round(float(np.mean([r["n_objects"] for r in stats])), 2),
+        "heap_height_m": _quantiles([r["heap_height_m"] for r in stats]),
     }
 
 
@@ -105,30 +162,43 @@ def main() -> None:
     parser.add_argument(
         "--preset", default="paper", help="preset whose objects/datagen settings are used"
     )
+    parser.add_argument("--out", type=Path, default=None, help="also write the JSON here")
     args = parser.parse_args()
 
-    cfg = config_mod.load_config(
-        args.preset, overrides=[f"objects.set={args.set}", f"datagen.objects={args.set}"]
-    )
+    cfg = config_mod.load_config(args.preset, overrides=[f"datagen.objects={args.set}"])
     plan = runner.run_stage(STAGES, cfg, "objects", echo=lambda _: None)
     objects_dir = plan[-1].run_dir
     dcfg = replace(cfg.datagen, image_size=args.image_size, scenes=args.scenes, shard_size=5)
     shards = writer.plan_shards(args.scenes, dcfg.shard_size)
 
     with tempfile.TemporaryDirectory() as tmp:
-        one = bench_one_worker(objects_dir, dcfg, shards, Path(tmp) / "one")
+        one = {
+            name: bench_one_worker(objects_dir, replace(dcfg, **changes), shards, Path(tmp) / name)
+            for name, changes in PHYSICS.items()
+        }
         two = bench_two_workers(objects_dir, dcfg, shards, Path(tmp) / "two")
+    before, today = one["before"], one["today"]
     report = {
         "benchmark": "datagen",
-        "machine": _machine(),
+        "machine": machine(),
+        "preset": args.preset,
         "object_set": args.set,
         "image_size": args.image_size,
         "objects_per_scene": [dcfg.min_objects, dcfg.max_objects],
         "scenes": args.scenes,
+        "physics_settings": {name: changes or "defaults" for name, changes in PHYSICS.items()},
         "one_worker": one,
+        "physics_speedup_today_vs_before": round(
+            before["per_scene_s"]["physics"] / today["per_scene_s"]["physics"], 3
+        ),
+        "scenes_per_hour_today_vs_before": round(
+            today["scenes_per_hour"] / before["scenes_per_hour"], 3
+        ),
         "two_workers": two,
-        "scaling_2_vs_1": round(two["scenes_per_hour"] / one["scenes_per_hour"], 3),
+        "scaling_2_vs_1": round(two["scenes_per_hour"] / today["scenes_per_hour"], 3),
     }
+    if args.out:
+        write_json_atomic(args.out, report)
     print(json.dumps(report, indent=2))
 
 

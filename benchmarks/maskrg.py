@@ -23,14 +23,13 @@ sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__)
 
 import argparse
 import json
-import os
-import platform
 import statistics
 import time
 from dataclasses import replace
 
 import torch
 
+from common.machine import machine  # noqa: E402
 from common.torch_runtime import autocast
 from maskrg.checkpoint import load_model
 from maskrg.config import MaskRGConfig, ModelConfig
@@ -43,10 +42,8 @@ from pipelines.cache import write_json_atomic
 
 def _machine() -> dict:
     return {
-        "cpus": os.cpu_count(),
+        **machine(),
         "torch_threads": torch.get_num_threads(),
-        "processor": platform.processor() or platform.machine(),
-        "python": platform.python_version(),
         "torch": torch.__version__,
         "cuda": torch.cuda.is_available(),
         "bf16_cpu": bool(torch.ops.mkldnn._is_mkldnn_bf16_supported()),

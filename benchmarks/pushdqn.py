@@ -30,13 +30,12 @@ import dataclasses  # noqa: E402
 import functools  # noqa: E402
 import json  # noqa: E402
 import logging  # noqa: E402
-import os  # noqa: E402
-import platform  # noqa: E402
 import tempfile  # noqa: E402
 import time  # noqa: E402
 from collections import defaultdict  # noqa: E402
 
 from common.gl_and_torch import import_triton_before_gl  # noqa: E402
+from common.machine import machine  # noqa: E402
 from pipelines import config as config_mod  # noqa: E402
 from pipelines import runner  # noqa: E402
 from pipelines.cache import write_json_atomic  # noqa: E402
@@ -149,10 +148,7 @@ def main() -> None:
         0.0, (wall_s - checkpoint_s) / len(marks) - sum(per_iteration.values())
     )
     report = {
-        "machine": {
-            "cpus": os.cpu_count(),
-            "processor": platform.processor() or platform.machine(),
-        },
+        "machine": machine(),
         "preset": args.preset,
         "overrides": args.set,
         "checkpoint": str(args.checkpoint),

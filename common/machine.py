@@ -1,0 +1,40 @@
+"""What machine a benchmark ran on, for its JSON: speeds differ 2-3x between our machines (a Xeon
+with AVX-512 and AMX-bf16, an EPYC with AVX2 only), so only figures of one run on one machine
+compare, and every result says which CPU made it."""
+
+from __future__ import annotations
+
+import os
+import platform
+from pathlib import Path
+
+# The CPU features that change our speeds: vector width and bf16 hardware (torch's autocast).
+CPU_FLAGS = ("avx2", "avx512f", "avx512_bf16", "amx_bf16", "amx_tile")
+
+
+def cpu_model_and_flags() -> tuple[str, list[str]]:
+    """The CPU's model name and which of CPU_FLAGS it has (Linux /proc/cpuinfo)."""
+    model, flags = platform.processor() or platform.machine(), set()
+    try:
+        text = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return model, []
+    for line in text.splitlines():
+        key, _, value = line.partition(":")
+        if key.strip() == "model name":
+            model = value.strip()
+        elif key.strip() == "flags":
+            flags = set(value.split())
+            break
+    return model, [f for f in CPU_FLAGS if f in flags]
+
+
+def machine() -> dict:
+    model, flags = cpu_model_and_flags()
+    return {
+        "cpu_model": model,
+        "cpu_flags": flags,
+        "cpus": os.cpu_count(),
+        "python": platform.python_version(),
+        "mujoco_gl": os.environ.get("MUJOCO_GL"),
+    }
