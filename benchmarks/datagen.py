@@ -32,7 +32,7 @@ import numpy as np
 import datagen  # noqa: F401  (GL backend before mujoco)
 from common.files import write_json_atomic
 from common.machine import machine
-from datagen import writer
+from datagen import coco, writer
 from datagen.generate import HeapWorker
 from datagen.scene import pose_of, wake_all
 from pipelines import config as config_mod
@@ -77,8 +77,8 @@ def _rest_motion(worker: HeapWorker) -> tuple[float, float]:
 def _quantiles(values: list[float], scale: float = 1.0) -> dict:
     v = np.asarray(values) * scale
     return {
-        "median": round(float(np.median(v)), 3),
-        "p90": round(float(np.quantile(v, 0.9)), 3),
+        "mean": round(float(v.mean()), 3),
+        **{f"p{q}": round(float(np.quantile(v, q / 100)), 3) for q in (10, 50, 90)},
         "max": round(float(v.max()), 3),
     }
 
@@ -115,9 +115,15 @@ def bench_one_worker(objects_dir: Path, cfg, shards, out: Path) -> dict:
             move, turn = _rest_motion(worker)
             moves.append(move)
             turns.append(turn)
+            names = {o["instance_id"]: o["name"] for o in record.objects}
+            full = {o["instance_id"]: o["unoccluded_pixels"] for o in record.objects}
+            annotations = coco.annotate_instances(frame.instance_ids, names, full)
             stats.append(
                 {
                     "n_objects": len(record.objects),
+                    "visible_fractions": writer.scene_stats(record, annotations)[
+                        "visible_fractions"
+                    ],
                     "heap_height_m": cfg.camera_height_m - float(np.nanmin(frame.depth_m)),
                 }
             )
@@ -140,6 +146,7 @@ def bench_one_worker(objects_dir: Path, cfg, shards, out: Path) -> dict:
         f"rest_{REST_CHECK_S:g}s_largest_turn_deg": _quantiles(turns),
         "objects_per_scene_mean": round(float(np.mean([r["n_objects"] for r in stats])), 2),
         "heap_height_m": _quantiles([r["heap_height_m"] for r in stats]),
+        "visible_fraction": _quantiles([f for r in stats for f in r["visible_fractions"]]),
     }
 
 
