@@ -32,9 +32,9 @@ import numpy as np
 import datagen  # noqa: F401  (GL backend before mujoco)
 from common.files import write_json_atomic
 from common.machine import machine
-from datagen import coco, writer
+from datagen import coco, physics, writer
 from datagen.generate import HeapWorker
-from datagen.scene import pose_of, wake_all
+from datagen.scene import sleep_suspended
 from pipelines import config as config_mod
 from pipelines import runner
 from pipelines.stages import STAGES
@@ -55,23 +55,14 @@ def _rest_motion(worker: HeapWorker) -> tuple[float, float]:
 
     model, data, scene = worker.scene.model, worker.data, worker.scene
     saved = worker.get_state()
-    before = [pose_of(scene, data, i) for i in worker.active]
-    flags = model.opt.enableflags
-    model.opt.enableflags = flags & ~int(mujoco.mjtEnableBit.mjENBL_SLEEP)
+    before = physics.heap_poses(scene, data, worker.active)
     try:
-        wake_all(model, data)
-        for _ in range(round(REST_CHECK_S / model.opt.timestep)):
-            mujoco.mj_step(model, data)
-        after = [pose_of(scene, data, i) for i in worker.active]
+        with sleep_suspended(model):
+            for _ in range(round(REST_CHECK_S / model.opt.timestep)):
+                mujoco.mj_step(model, data)
+        return physics.largest_motion(before, physics.heap_poses(scene, data, worker.active))
     finally:
-        model.opt.enableflags = flags
         worker.set_state(saved, worker.active)
-    move = max(float(np.linalg.norm(a[0] - b[0])) for a, b in zip(after, before, strict=True))
-    turn = max(
-        float(np.degrees(2 * np.arccos(min(1.0, abs(float(np.dot(a[1], b[1])))))))
-        for a, b in zip(after, before, strict=True)
-    )
-    return move, turn
 
 
 def _quantiles(values: list[float], scale: float = 1.0) -> dict:
@@ -190,6 +181,7 @@ def main() -> None:
         "machine": machine(),
         "preset": args.preset,
         "object_set": args.set,
+        "objects_fingerprint": plan[-1].fingerprint,
         "image_size": args.image_size,
         "objects_per_scene": [dcfg.min_objects, dcfg.max_objects],
         "scenes": args.scenes,

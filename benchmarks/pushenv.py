@@ -105,7 +105,8 @@ def main() -> None:
     set_name = json.loads(heaps[0].read_text())["object_set"]
     cfg = config_mod.load_config("paper", overrides=args.set)
     with_set = frozen_objects_config(cfg, set_name)  # the heaps' own frozen meshes
-    objects_dir = runner.run_stage(STAGES, with_set, "objects")[-1].run_dir
+    objects_run = runner.run_stage(STAGES, with_set, "objects")[-1]
+    objects_dir = objects_run.run_dir
     if args.checkpoint:
         score_fn = Scorer(args.checkpoint, args.confidence, args.iou, proposals=args.proposals)
         camera_px = int(score_fn.meta["native_size"])
@@ -132,6 +133,7 @@ def main() -> None:
         "proposals": args.proposals or "checkpoint's",
         "policy": args.policy,
         "heaps": [str(h) for h in heaps],
+        "objects_fingerprint": objects_run.fingerprint,
         "awake": awake,
         "sleep": asleep,
         "physics_per_push_awake_vs_sleep": (

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import os
 import platform
+import subprocess
 from pathlib import Path
 
 # The CPU features that change our speeds: vector width and bf16 hardware (torch's autocast).
@@ -37,4 +38,25 @@ def machine() -> dict:
         "cpus": os.cpu_count(),
         "python": platform.python_version(),
         "mujoco_gl": os.environ.get("MUJOCO_GL"),
+        "commit": source_commit(),
     }
+
+
+def source_commit() -> str:
+    """The git commit the toolkit runs from, with "+changes" when the tree has uncommitted edits
+    ("unknown" outside a git checkout): a benchmark's figures belong to exactly this code."""
+    root = Path(__file__).resolve().parents[1]
+    try:
+        commit = subprocess.run(
+            ["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, check=True
+        ).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"],
+            cwd=root,
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+    return commit + ("+changes" if dirty else "")

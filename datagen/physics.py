@@ -9,7 +9,7 @@ import mujoco
 import numpy as np
 
 from datagen.config import params_from_config
-from datagen.scene import CompiledScene, activate, park_all, wake_all
+from datagen.scene import CompiledScene, activate, park_all, sleep_suspended, wake_all
 
 # SettleParams field -> its DatagenConfig key, where the names differ.
 _SETTLE_KEYS = {
@@ -147,12 +147,13 @@ def drop_and_settle(
     return _check(scene, data, tuple(active), params, total_steps, settled)
 
 
-def _poses(scene: CompiledScene, data: mujoco.MjData, active: Sequence[int]) -> np.ndarray:
+def heap_poses(scene: CompiledScene, data: mujoco.MjData, active: Sequence[int]) -> np.ndarray:
+    """The poses (x, y, z, qw, qx, qy, qz) of the `active` instances, one row each."""
     adr = np.array([scene.instances[i].qpos_adr for i in active])
     return data.qpos[adr[:, None] + np.arange(7)].copy()
 
 
-def _largest_motion(before: np.ndarray, after: np.ndarray) -> tuple[float, float]:
+def largest_motion(before: np.ndarray, after: np.ndarray) -> tuple[float, float]:
     """Largest displacement (m) and rotation (degrees) between two pose arrays (n x 7)."""
     drift = float(np.linalg.norm(after[:, :3] - before[:, :3], axis=1).max())
     cos_half = np.clip(np.abs(np.sum(after[:, 3:] * before[:, 3:], axis=1)), 0.0, 1.0)
@@ -173,23 +174,19 @@ def prove_rest(
     Returns (steps taken, at rest)."""
     model = scene.model
     window = max(1, round(params.rest_window_s / model.opt.timestep))
-    flags = model.opt.enableflags
-    model.opt.enableflags = flags & ~int(mujoco.mjtEnableBit.mjENBL_SLEEP)  # everything awake
-    try:
-        steps = 0
+    steps = 0
+    with sleep_suspended(model):  # everything awake
         while steps + window <= max_steps:
-            before = _poses(scene, data, active)
+            before = heap_poses(scene, data, active)
             for _ in range(window):
                 mujoco.mj_step(model, data)
             steps += window
             if not np.all(np.isfinite(data.qpos)):
                 return steps, False
-            drift, turn = _largest_motion(before, _poses(scene, data, active))
+            drift, turn = largest_motion(before, heap_poses(scene, data, active))
             if drift <= params.rest_max_drift_m and turn <= params.rest_max_turn_deg:
                 return steps, True
-        return steps, False
-    finally:
-        model.opt.enableflags = flags
+    return steps, False
 
 
 def _check(

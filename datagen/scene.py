@@ -9,7 +9,8 @@ physics, is identical in every worker.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import mujoco
@@ -298,16 +299,24 @@ def wake(scene: CompiledScene, data: mujoco.MjData, index: int) -> None:
     data.qfrc_applied[inst.qvel_adr] = 0.0
 
 
+@contextmanager
+def sleep_suspended(model: mujoco.MjModel) -> Iterator[None]:
+    """Inside the block every body is simulated awake (MuJoCo wakes all sleeping bodies at the
+    next mj_forward or mj_step with sleeping off); the model's sleep setting returns after it."""
+    flags = model.opt.enableflags
+    model.opt.enableflags = flags & ~int(mujoco.mjtEnableBit.mjENBL_SLEEP)
+    try:
+        yield
+    finally:
+        model.opt.enableflags = flags
+
+
 def wake_all(model: mujoco.MjModel, data: mujoco.MjData) -> None:
     """Wake every body and recompute the derived state (mj_forward), so that contacts between
     sleeping bodies, which MuJoCo does not collide, are all present (e.g. to measure
     penetration). With sleeping off this is just mj_forward."""
-    flags = model.opt.enableflags
-    model.opt.enableflags = flags & ~int(mujoco.mjtEnableBit.mjENBL_SLEEP)  # forward wakes all
-    try:
+    with sleep_suspended(model):
         mujoco.mj_forward(model, data)
-    finally:
-        model.opt.enableflags = flags
 
 
 def activate(
