@@ -33,16 +33,16 @@ import datagen  # noqa: F401  (GL backend before mujoco)
 from common.files import write_json_atomic
 from common.machine import machine
 from datagen import coco, physics, writer
+from datagen.config import PHYSICS_BEFORE_SPEED_WORK
 from datagen.generate import HeapWorker
 from datagen.scene import sleep_suspended
 from pipelines import config as config_mod
 from pipelines import runner
 from pipelines.stages import STAGES
 
-# The generator before the physics-speed work (pyramidal cones, every body awake, no rest
-# proof) and today's defaults, measured side by side.
+# The generator before the physics-speed work and today's defaults, measured side by side.
 PHYSICS = {
-    "before": {"friction_cone": "pyramidal", "impratio": 1.0, "sleep": False, "rest_window_s": 0.0},
+    "before": PHYSICS_BEFORE_SPEED_WORK,
     "today": {},
 }
 REST_CHECK_S = 1.0

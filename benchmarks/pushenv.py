@@ -1,12 +1,13 @@
 """Push environment speed: seconds per push in physics, rendering (with the heightmaps) and the
-scorer, for a policy on benchmark heaps, with sleeping bodies off and on in one run.
+scorer, for a policy on benchmark heaps, with the physics settings before the physics-speed work
+(datagen.config.PHYSICS_BEFORE_SPEED_WORK) and today's defaults in one run.
 
     .venv/bin/python benchmarks/pushenv.py [--checkpoint CKPT] [--heaps data/benchmark/task1]
         [--policy heuristic] [--pushes 10] [--episodes 2] [--out benchmarks/results/pushenv.json]
 
 Without --checkpoint the environment is scored by a stand-in that finds nothing (physics and
-rendering are timed alone). Both settings push the same heaps with the same seeds; sleeping may
-change the trajectories, so their scores are reported too. Nothing is asserted; the figures go
+rendering are timed alone). Both settings push the same heaps with the same seeds; the physics
+changes the trajectories, so their scores are reported too. Nothing is asserted; the figures go
 into the README.
 """
 
@@ -26,6 +27,7 @@ import numpy as np  # noqa: E402
 
 from common.gl_and_torch import import_triton_before_gl  # noqa: E402
 from common.machine import machine  # noqa: E402
+from datagen.config import PHYSICS_BEFORE_SPEED_WORK  # noqa: E402
 from datagen.objects import load_assets  # noqa: E402
 from maskrg.scorer import Scorer  # noqa: E402
 from pipelines import config as config_mod  # noqa: E402
@@ -113,18 +115,16 @@ def main() -> None:
     else:
         score_fn, camera_px = NothingFound(), cfg.datagen.image_size
     results = {}
-    for sleep in (False, True):
-        datagen_cfg = dataclasses.replace(cfg.datagen, image_size=camera_px, sleep=sleep)
+    for name, physics in (("before", PHYSICS_BEFORE_SPEED_WORK), ("today", {})):
+        datagen_cfg = dataclasses.replace(cfg.datagen, image_size=camera_px, **physics)
         env = PushEnv(
             load_assets(objects_dir), datagen_cfg, score_fn, EnvConfig(max_pushes=args.pushes)
         )
         try:
-            results["sleep" if sleep else "awake"] = run_episodes(
-                env, score_fn, heaps, BASELINES[args.policy], args.pushes
-            )
+            results[name] = run_episodes(env, score_fn, heaps, BASELINES[args.policy], args.pushes)
         finally:
             env.close()
-    awake, asleep = results["awake"], results["sleep"]
+    before, today = results["before"], results["today"]
     report = {
         "benchmark": "pushenv",
         "machine": machine(),
@@ -134,14 +134,15 @@ def main() -> None:
         "policy": args.policy,
         "heaps": [str(h) for h in heaps],
         "objects_fingerprint": objects_run.fingerprint,
-        "awake": awake,
-        "sleep": asleep,
-        "physics_per_push_awake_vs_sleep": (
-            awake["seconds_per_push"]["physics_s"]["mean"]
-            / asleep["seconds_per_push"]["physics_s"]["mean"]
+        "physics_settings": {"before": PHYSICS_BEFORE_SPEED_WORK, "today": "defaults"},
+        "before": before,
+        "today": today,
+        "physics_per_push_today_vs_before": (
+            before["seconds_per_push"]["physics_s"]["mean"]
+            / today["seconds_per_push"]["physics_s"]["mean"]
         ),
-        "push_total_awake_vs_sleep": (
-            awake["seconds_per_push"]["total"]["mean"] / asleep["seconds_per_push"]["total"]["mean"]
+        "push_total_today_vs_before": (
+            before["seconds_per_push"]["total"]["mean"] / today["seconds_per_push"]["total"]["mean"]
         ),
     }
     print(json.dumps(report, indent=2))

@@ -21,9 +21,8 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-from common.files import atomic_path
+from common.files import atomic_path, write_json_atomic
 from datagen import shapes
-from datagen.coco import write_json_atomic
 from datagen.errors import ObjectSetError
 
 MANIFEST = "manifest.json"

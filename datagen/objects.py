@@ -21,9 +21,8 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-from common.files import atomic_path, file_sha256
-from datagen.coco import write_json_atomic
-from datagen.config import params_from_config
+from common.config_fields import params_from_config
+from common.files import atomic_path, file_sha256, write_json_atomic
 from datagen.errors import MeshError, ObjectSetError
 from datagen.object_sets import MANIFEST, ObjectSet, ObjectSpec, load_mesh, load_set, mesh_hash
 

@@ -8,8 +8,8 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from datagen.config import params_from_config
-from datagen.scene import CompiledScene, activate, park_all, sleep_suspended, wake_all
+from common.config_fields import params_from_config
+from datagen.scene import CompiledScene, activate, park_all, wake_all
 
 # SettleParams field -> its DatagenConfig key, where the names differ.
 _SETTLE_KEYS = {
@@ -167,25 +167,28 @@ def prove_rest(
     params: SettleParams,
     max_steps: int,
 ) -> tuple[int, bool]:
-    """Watch the heap, every object awake, over windows of rest_window_s until one in which no
-    object moves more than rest_max_drift_m nor turns more than rest_max_turn_deg, or
-    `max_steps` run out. Speed tolerances alone accept a heap still creeping, and a sleeping
-    object can be balanced on an edge; this is the proof a dataset's heap is at rest.
+    """Watch the heap over windows of rest_window_s until one in which no object moves more
+    than rest_max_drift_m nor turns more than rest_max_turn_deg, or `max_steps` run out. Speed
+    tolerances alone accept a heap still creeping; this is the proof a dataset's heap is at rest.
+    Every object starts the proof awake and may fall asleep again in it (an object only sleeps
+    after staying below the sleep tolerance). Measured on parts heaps: a second of simulation
+    with everything awake after the proof moved no object 1 mm nor turned one 1 degree
+    (benchmarks/datagen.py), as fast again as a proof with every object kept awake.
     Returns (steps taken, at rest)."""
     model = scene.model
     window = max(1, round(params.rest_window_s / model.opt.timestep))
     steps = 0
-    with sleep_suspended(model):  # everything awake
-        while steps + window <= max_steps:
-            before = heap_poses(scene, data, active)
-            for _ in range(window):
-                mujoco.mj_step(model, data)
-            steps += window
-            if not np.all(np.isfinite(data.qpos)):
-                return steps, False
-            drift, turn = largest_motion(before, heap_poses(scene, data, active))
-            if drift <= params.rest_max_drift_m and turn <= params.rest_max_turn_deg:
-                return steps, True
+    wake_all(model, data)
+    while steps + window <= max_steps:
+        before = heap_poses(scene, data, active)
+        for _ in range(window):
+            mujoco.mj_step(model, data)
+        steps += window
+        if not np.all(np.isfinite(data.qpos)):
+            return steps, False
+        drift, turn = largest_motion(before, heap_poses(scene, data, active))
+        if drift <= params.rest_max_drift_m and turn <= params.rest_max_turn_deg:
+            return steps, True
     return steps, False
 
 

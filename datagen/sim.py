@@ -90,6 +90,8 @@ class HeapSim:
         model = self.scene.model
         model.opt.cone = CONES[cfg.friction_cone]
         model.opt.impratio = cfg.impratio
+        hulls = [g for inst in self.scene.instances for g in inst.hull_geoms]
+        model.geom_condim[hulls] = cfg.contact_condim  # a contact takes the larger of its pair's
         set_sleep(model, cfg.sleep_tolerance if cfg.sleep else None)
         self.data = mujoco.MjData(self.scene.model)
         self.renderer = SceneRenderer(self.scene)

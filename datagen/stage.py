@@ -1,36 +1,8 @@
-"""The datagen package's stages, as the pipeline runner calls them."""
+"""The `datagen` stage, as the pipeline runner calls it (the `objects` stage: datagen.objects_stage)."""
 
 from __future__ import annotations
 
 from pathlib import Path
-
-from datagen import objects
-from datagen.object_sets import load_set
-
-
-def run_objects(ctx) -> None:
-    """`objects`: decompose the configured set into convex hulls (cached by mesh and parameters)."""
-    cfg = ctx.config.objects
-    obj_set = load_set(cfg.set, Path(cfg.objects_root))
-    ctx.log.info("decomposing %d objects of set '%s'", len(obj_set.objects), obj_set.name)
-
-    def progress(done: int, total: int) -> None:
-        ctx.report_progress(done, total, "objects", force=True)
-        ctx.log.info("  decomposed %d/%d", done, total)
-
-    index = objects.decompose_set(
-        obj_set,
-        objects.DecompositionParams.from_config(cfg),
-        cache_dir=ctx.cache_dir,
-        out_dir=ctx.run_dir,
-        workers=cfg.workers,
-        progress=progress,
-    )
-    for line in objects.summarise(index):
-        ctx.log.info(line)
-
-
-# --------------------------------------------------------------------------- datagen
 
 _WORKER = None  # one HeapWorker per pool process
 

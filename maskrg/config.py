@@ -8,20 +8,14 @@ Defaults are the paper's recipe (R50-FPN, SGD lr 1e-4, momentum 0.9, weight deca
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Literal
+
+from common.config_fields import documented, documented_factory
 
 Backbone = Literal["resnet50_fpn", "resnet18_fpn", "mobilenet_v3_fpn"]
 Norm = Literal["batch", "group"]
 Precision = Literal["auto", "bf16", "fp32"]
-
-
-def _help(default, text: str):
-    return field(default=default, metadata={"help": text})
-
-
-def _factory(factory, text: str):
-    return field(default_factory=factory, metadata={"help": text})
 
 
 @dataclass(frozen=True)
@@ -29,33 +23,33 @@ class ModelConfig:
     """The category-agnostic Mask R-CNN (torchvision), built with weights=None: nothing is
     downloaded, everything trains from scratch."""
 
-    backbone: Backbone = _help(
+    backbone: Backbone = documented(
         "resnet50_fpn", "resnet50_fpn (the paper), resnet18_fpn, mobilenet_v3_fpn"
     )
-    norm: Norm = _help(
+    norm: Norm = documented(
         "batch",
         "backbone normalisation: batch or group (FrozenBatchNorm is the identity from scratch)",
     )
-    image_size: int = _help(
+    image_size: int = documented(
         0, "side the network sees (images are resized to it); 0: the dataset's native size"
     )
-    anchor_sizes: tuple[int, ...] = _help(
+    anchor_sizes: tuple[int, ...] = documented(
         (16, 32, 64, 128, 256), "anchor side in pixels per FPN level (at the network's image size)"
     )
-    anchor_aspect_ratios: tuple[float, ...] = _help((0.5, 1.0, 2.0), "anchor aspect ratios")
-    rpn_pre_nms_top_n_train: int = _help(2000, "RPN proposals per level before NMS (training)")
-    rpn_post_nms_top_n_train: int = _help(2000, "RPN proposals kept after NMS (training)")
-    rpn_pre_nms_top_n_test: int = _help(1000, "RPN proposals per level before NMS (inference)")
-    rpn_post_nms_top_n_test: int = _help(1000, "RPN proposals kept after NMS (inference)")
-    rpn_batch_size_per_image: int = _help(256, "anchors sampled per image for the RPN loss")
-    box_batch_size_per_image: int = _help(
+    anchor_aspect_ratios: tuple[float, ...] = documented((0.5, 1.0, 2.0), "anchor aspect ratios")
+    rpn_pre_nms_top_n_train: int = documented(2000, "RPN proposals per level before NMS (training)")
+    rpn_post_nms_top_n_train: int = documented(2000, "RPN proposals kept after NMS (training)")
+    rpn_pre_nms_top_n_test: int = documented(1000, "RPN proposals per level before NMS (inference)")
+    rpn_post_nms_top_n_test: int = documented(1000, "RPN proposals kept after NMS (inference)")
+    rpn_batch_size_per_image: int = documented(256, "anchors sampled per image for the RPN loss")
+    box_batch_size_per_image: int = documented(
         512,
         "ROIs sampled per image for the box/mask heads (the mask head's CPU cost grows with it)",
     )
-    box_positive_fraction: float = _help(0.25, "positive fraction of the sampled ROIs")
-    detections_per_image: int = _help(100, "most detections per image (COCO's maxDets is 100)")
-    score_threshold: float = _help(0.05, "detections below this confidence are dropped")
-    mask_head_layers: int = _help(4, "3x3 conv layers of the mask head (torchvision: 4)")
+    box_positive_fraction: float = documented(0.25, "positive fraction of the sampled ROIs")
+    detections_per_image: int = documented(100, "most detections per image (COCO's maxDets is 100)")
+    score_threshold: float = documented(0.05, "detections below this confidence are dropped")
+    mask_head_layers: int = documented(4, "3x3 conv layers of the mask head (torchvision: 4)")
 
     def __post_init__(self) -> None:
         if self.image_size != 0 and not 64 <= self.image_size <= 4096:
@@ -80,42 +74,46 @@ class ModelConfig:
 class MaskRGConfig:
     """Training of the depth-only Mask R-CNN on the upstream datagen dataset."""
 
-    model: ModelConfig = _factory(ModelConfig, "the network")
-    epochs: int = _help(40, "passes over the training split")
-    batch_size: int = _help(5, "images per SGD step")
-    optimizer: Literal["sgd", "adamw"] = _help("sgd", "sgd (the paper) or adamw")
-    lr: float = _help(1e-4, "peak learning rate")
-    momentum: float = _help(0.9, "SGD momentum")
-    weight_decay: float = _help(5e-5, "weight decay")
-    warmup_iters: int = _help(500, "linear warm-up from lr/1000 to lr over this many iterations")
-    lr_schedule: Literal["constant", "cosine"] = _help(
+    model: ModelConfig = documented_factory(ModelConfig, "the network")
+    epochs: int = documented(40, "passes over the training split")
+    batch_size: int = documented(5, "images per SGD step")
+    optimizer: Literal["sgd", "adamw"] = documented("sgd", "sgd (the paper) or adamw")
+    lr: float = documented(1e-4, "peak learning rate")
+    momentum: float = documented(0.9, "SGD momentum")
+    weight_decay: float = documented(5e-5, "weight decay")
+    warmup_iters: int = documented(
+        500, "linear warm-up from lr/1000 to lr over this many iterations"
+    )
+    lr_schedule: Literal["constant", "cosine"] = documented(
         "constant", "after warm-up: constant (the paper) or cosine decay to 0 at the last iteration"
     )
-    grad_clip_norm: float = _help(10.0, "clip the gradient's global L2 norm (0: off)")
-    precision: Precision = _help(
+    grad_clip_norm: float = documented(10.0, "clip the gradient's global L2 norm (0: off)")
+    precision: Precision = documented(
         "auto", "auto (bf16 autocast on CPU and CUDA where supported), bf16, or fp32"
     )
-    depth_near_m: float = _help(
+    depth_near_m: float = documented(
         0.45, "depth mapped to 0 by the normalisation (closer is clipped); recorded in checkpoints"
     )
-    depth_far_m: float = _help(
+    depth_far_m: float = documented(
         0.80, "depth mapped to 1 (farther, and missing returns, are clipped to 1)"
     )
-    augment_flips: bool = _help(True, "random horizontal and vertical flips")
-    augment_rot90: bool = _help(True, "random 90-degree rotations (top view: any is valid)")
-    depth_noise_m: float = _help(0.0, "std of Gaussian depth noise added in training (0: none)")
-    max_train_images: int = _help(0, "use only the first N training images (0: all)")
-    val_max_images: int = _help(0, "validate on the first N validation images (0: all)")
-    val_every_epochs: int = _help(1, "validation AP every N epochs (and after the last)")
-    checkpoint_every_iters: int = _help(
+    augment_flips: bool = documented(True, "random horizontal and vertical flips")
+    augment_rot90: bool = documented(True, "random 90-degree rotations (top view: any is valid)")
+    depth_noise_m: float = documented(
+        0.0, "std of Gaussian depth noise added in training (0: none)"
+    )
+    max_train_images: int = documented(0, "use only the first N training images (0: all)")
+    val_max_images: int = documented(0, "validate on the first N validation images (0: all)")
+    val_every_epochs: int = documented(1, "validation AP every N epochs (and after the last)")
+    checkpoint_every_iters: int = documented(
         500, "save last.pt every N iterations (and at every epoch end); resume starts there"
     )
-    log_every_iters: int = _help(20, "progress line (loss, images/s, ETA) every N iterations")
-    loader_workers: int = _help(
+    log_every_iters: int = documented(20, "progress line (loss, images/s, ETA) every N iterations")
+    loader_workers: int = documented(
         2, "data-loading processes (0: load in the training process); ~80 images/s with 2 here"
     )
-    threads: int = _help(0, "torch intra-op threads (0: one per CPU core)")
-    device: str = _help("auto", "auto (cuda when available, else cpu), cpu, or cuda[:N]")
+    threads: int = documented(0, "torch intra-op threads (0: one per CPU core)")
+    device: str = documented("auto", "auto (cuda when available, else cpu), cpu, or cuda[:N]")
 
     def __post_init__(self) -> None:
         if self.epochs < 1 or self.batch_size < 1:
@@ -140,26 +138,26 @@ class MaskRGConfig:
 class MaskRGEvalConfig:
     """COCO evaluation report of a trained Mask-RG."""
 
-    split: Literal["train", "val", "test"] = _help("test", "dataset split evaluated")
-    max_images: int = _help(0, "evaluate only the first N images of the split (0: all)")
-    checkpoint: Literal["best", "last"] = _help(
+    split: Literal["train", "val", "test"] = documented("test", "dataset split evaluated")
+    max_images: int = documented(0, "evaluate only the first N images of the split (0: all)")
+    checkpoint: Literal["best", "last"] = documented(
         "best", "which checkpoint of the train-maskrg run: best (validation AP) or last"
     )
-    score_threshold: float = _help(
+    score_threshold: float = documented(
         0.05, "keep detections above this confidence (COCO practice: low, AP integrates over it)"
     )
-    recall_ious: tuple[float, ...] = _help(
+    recall_ious: tuple[float, ...] = documented(
         (0.5, 0.75, 0.85), "IoU thresholds of the recall tables (0.85: the benchmark's mAR@.85)"
     )
-    recall_confidence: float = _help(
+    recall_confidence: float = documented(
         0.0, "only detections above this confidence count for the recall tables (0: COCO-style)"
     )
-    overlays: int = _help(3, "best and worst scenes drawn as overlays (each)")
-    precision: Precision = _help(
+    overlays: int = documented(3, "best and worst scenes drawn as overlays (each)")
+    precision: Precision = documented(
         "auto", "inference precision: auto (bf16 where faster), bf16, fp32"
     )
-    threads: int = _help(0, "torch intra-op threads (0: one per CPU core)")
-    device: str = _help("auto", "auto (cuda when available, else cpu), cpu, or cuda[:N]")
+    threads: int = documented(0, "torch intra-op threads (0: one per CPU core)")
+    device: str = documented("auto", "auto (cuda when available, else cpu), cpu, or cuda[:N]")
 
     def __post_init__(self) -> None:
         if self.max_images < 0 or self.overlays < 0 or self.threads < 0:

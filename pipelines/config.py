@@ -21,7 +21,8 @@ from typing import Any
 
 import tomli_w
 
-from datagen.config import DatagenConfig, ObjectsConfig
+from datagen.config import DatagenConfig
+from datagen.objects_config import ObjectsConfig
 from maskrg.config import MaskRGConfig, MaskRGEvalConfig
 from pipelines.errors import ConfigError
 from pushdqn.config import PushDQNConfig

@@ -83,7 +83,7 @@ STAGES = StageRegistry(
             config_keys=("objects",),
             unfingerprinted=("objects.workers",),
             packages=GEOMETRY_PACKAGES,
-            entry="datagen.stage:run_objects",
+            entry="datagen.objects_stage:run_objects",
             inputs=_objects_inputs,
         ),
         Stage(

@@ -7,57 +7,59 @@ override some of them. Each field's `help` metadata is its documentation.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Literal
+
+from common.config_fields import documented
 
 # Design section 10: (mask / confidence threshold, success threshold) per condition.
 CONDITIONS = {1: (0.80, 0.85), 2: (0.85, 0.85), 3: (0.85, 0.90)}
 
 
-def _help(default, text: str):
-    return field(default=default, metadata={"help": text})
-
-
 @dataclass(frozen=True)
 class PushDQNConfig:
-    iterations: int = _help(40_000, "pushes to train for (the paper: 40k)")
-    trunk: Literal["light", "densenet121"] = _help(
+    iterations: int = documented(40_000, "pushes to train for (the paper: 40k)")
+    trunk: Literal["light", "densenet121"] = documented(
         "densenet121", "Q-network trunks: densenet121 (VPG, untrained) or light (the CPU default)"
     )
-    condition: int = _help(
+    condition: int = documented(
         1, "thresholds of the paper's conditions: 1 (0.80 / 0.85), 2, 3 (0.85 / 0.90)"
     )
-    objects: str = _help("parts", "object set of the training heaps")
-    min_objects: int = _help(28, "fewest objects of a training heap")
-    max_objects: int = _help(34, "most objects of a training heap")
-    max_pushes: int = _help(30, "an episode fails after this many pushes")
-    camera_px: int = _help(0, "camera image side (0: the size the Mask-RG scorer was trained on)")
-    optimizer: Literal["sgd", "adamw"] = _help("sgd", "sgd (the paper) or adamw")
-    lr: float = _help(1e-4, "learning rate")
-    momentum: float = _help(0.9, "SGD momentum")
-    weight_decay: float = _help(2e-5, "weight decay (VPG's)")
-    gamma: float = _help(0.5, "discount of Eq. 3")
-    epsilon_start: float = _help(0.5, "exploration at iteration 0")
-    epsilon_end: float = _help(0.1, "exploration floor")
-    epsilon_decay: float = _help(0.9998, "epsilon = max(end, start * decay^iteration) (VPG's)")
-    replay_capacity: int = _help(10_000, "transitions kept (states are spilled to disk)")
-    replay_batch: int = _help(2, "transitions per update: the newest plus replayed ones")
-    replay_alpha: float = _help(0.6, "prioritisation exponent (0: uniform)")
-    replay_beta: float = _help(0.4, "importance-sampling exponent")
-    target_network: bool = _help(
+    objects: str = documented("parts", "object set of the training heaps")
+    min_objects: int = documented(28, "fewest objects of a training heap")
+    max_objects: int = documented(34, "most objects of a training heap")
+    max_pushes: int = documented(30, "an episode fails after this many pushes")
+    camera_px: int = documented(
+        0, "camera image side (0: the size the Mask-RG scorer was trained on)"
+    )
+    optimizer: Literal["sgd", "adamw"] = documented("sgd", "sgd (the paper) or adamw")
+    lr: float = documented(1e-4, "learning rate")
+    momentum: float = documented(0.9, "SGD momentum")
+    weight_decay: float = documented(2e-5, "weight decay (VPG's)")
+    gamma: float = documented(0.5, "discount of Eq. 3")
+    epsilon_start: float = documented(0.5, "exploration at iteration 0")
+    epsilon_end: float = documented(0.1, "exploration floor")
+    epsilon_decay: float = documented(0.9998, "epsilon = max(end, start * decay^iteration) (VPG's)")
+    replay_capacity: int = documented(10_000, "transitions kept (states are spilled to disk)")
+    replay_batch: int = documented(2, "transitions per update: the newest plus replayed ones")
+    replay_alpha: float = documented(0.6, "prioritisation exponent (0: uniform)")
+    replay_beta: float = documented(0.4, "importance-sampling exponent")
+    target_network: bool = documented(
         False, "evaluate a' with a target network (copied every target_every)"
     )
-    target_every: int = _help(500, "iterations between target-network copies")
-    huber_delta: float = _help(1.0, "Huber loss transition point")
-    grad_clip_norm: float = _help(10.0, "clip the gradient norm (0: off)")
-    precision: Literal["auto", "bf16", "fp32"] = _help(
+    target_every: int = documented(500, "iterations between target-network copies")
+    huber_delta: float = documented(1.0, "Huber loss transition point")
+    grad_clip_norm: float = documented(10.0, "clip the gradient norm (0: off)")
+    precision: Literal["auto", "bf16", "fp32"] = documented(
         "auto", "autocast precision of the Q-network"
     )
-    scorer_proposals: int = _help(300, "RPN proposals the scorer keeps (fewer: faster, see README)")
-    checkpoint_every: int = _help(100, "iterations between checkpoints (resume starts there)")
-    plot_every: int = _help(50, "iterations between updates of the failure-rate plot")
-    threads: int = _help(0, "torch threads (0: one per CPU core)")
-    device: str = _help("auto", "auto, cpu or cuda[:N]")
+    scorer_proposals: int = documented(
+        300, "RPN proposals the scorer keeps (fewer: faster, see README)"
+    )
+    checkpoint_every: int = documented(100, "iterations between checkpoints (resume starts there)")
+    plot_every: int = documented(50, "iterations between updates of the failure-rate plot")
+    threads: int = documented(0, "torch threads (0: one per CPU core)")
+    device: str = documented("auto", "auto, cpu or cuda[:N]")
 
     def __post_init__(self) -> None:
         if self.condition not in CONDITIONS:

@@ -8,15 +8,12 @@ cycling over the task's fixed heaps; at most 30 pushes; epsilon 0 and no trainin
 from __future__ import annotations
 
 import re
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
+from common.config_fields import documented
 from pushdqn.config import CONDITIONS
 
 CELL_PATTERN = re.compile(r"^task(\d+):(\d+)$")
-
-
-def _help(default, text: str):
-    return field(default=default, metadata={"help": text})
 
 
 def parse_cell(cell: str) -> tuple[int, int]:
@@ -31,47 +28,49 @@ def parse_cell(cell: str) -> tuple[int, int]:
 
 @dataclass(frozen=True)
 class PushDQNEvalConfig:
-    policies: tuple[str, ...] = _help(
+    policies: tuple[str, ...] = documented(
         ("dqn", "heuristic", "random"),
         "policies: dqn (the train-pushdqn run's network), dqn:CHECKPOINT, heuristic, random, "
         "vpg-heuristic",
     )
-    cells: tuple[str, ...] = _help(
+    cells: tuple[str, ...] = documented(
         ("task1:1", "task1:2", "task1:3", "task2:2"),
         "task:condition pairs evaluated (the paper's Table I: Task 1 under 1, 2, 3; Task 2 under 2)",
     )
-    episodes: int = _help(40, "episodes per policy and cell, cycling over the task's heaps")
-    heaps: int = _help(0, "use the first N heaps of each task (0: all)")
-    heaps_dir: str = _help(
+    episodes: int = documented(40, "episodes per policy and cell, cycling over the task's heaps")
+    heaps: int = documented(0, "use the first N heaps of each task (0: all)")
+    heaps_dir: str = documented(
         "data/benchmark", "folder with taskT/heap_*.json (scripts/make_benchmark_heaps.py)"
     )
-    objects_dir: str = _help(
+    objects_dir: str = documented(
         "data/benchmark/objects",
         "frozen meshes of the heaps' object sets (benchmark-<set>/, exact copies made with the "
         "heaps), so no geometry library upgrade can change the benchmark",
     )
-    max_pushes: int = _help(30, "an episode fails after this many pushes")
-    dedupe_deterministic: bool = _help(
+    max_pushes: int = documented(30, "an episode fails after this many pushes")
+    dedupe_deterministic: bool = documented(
         True,
         "run a deterministic policy (Push-DQN, epsilon 0) once per heap and count that episode for "
         "every episode on the heap (identical physics give identical episodes); confidence "
         "intervals then use the number of distinct episodes",
     )
-    scorer_proposals: int = _help(
+    scorer_proposals: int = documented(
         300, "RPN proposals the scorer keeps (the training environment's setting by default)"
     )
-    recordings: int = _help(1, "rerun recordings per policy: its first N episodes of strip_cell")
-    strip_cell: str = _help(
+    recordings: int = documented(
+        1, "rerun recordings per policy: its first N episodes of strip_cell"
+    )
+    strip_cell: str = documented(
         "",
         "cell of the Fig. 4 strip and of the recordings ('': task1:2 if evaluated, else the "
         "first cell)",
     )
-    strip_pushes: tuple[int, ...] = _help(
+    strip_pushes: tuple[int, ...] = documented(
         (0, 5, 10, 20, 30), "pushes shown in the Fig. 4 strip (episode 0 of each policy)"
     )
-    workers: int = _help(2, "episodes run in parallel processes (1: in this process)")
-    threads: int = _help(0, "torch threads per worker (0: the CPU cores shared among workers)")
-    device: str = _help("auto", "auto, cpu or cuda[:N] (scorer and Q-network)")
+    workers: int = documented(2, "episodes run in parallel processes (1: in this process)")
+    threads: int = documented(0, "torch threads per worker (0: the CPU cores shared among workers)")
+    device: str = documented("auto", "auto, cpu or cuda[:N] (scorer and Q-network)")
 
     def __post_init__(self) -> None:
         if not self.policies:

@@ -10,7 +10,8 @@ import pytest
 import datagen  # noqa: F401  (chooses the GL backend before anything imports mujoco)
 from common.gl_and_torch import import_triton_before_gl
 from datagen import object_sets, objects
-from datagen.config import DatagenConfig, ObjectsConfig
+from datagen.config import DatagenConfig
+from datagen.objects_config import ObjectsConfig
 
 # The session renders and runs torch in one process (see common/gl_and_torch.py).
 import_triton_before_gl()

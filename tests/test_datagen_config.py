@@ -6,8 +6,9 @@ from dataclasses import asdict
 
 import pytest
 
-from datagen.config import DatagenConfig, ObjectsConfig
+from datagen.config import DatagenConfig
 from datagen.objects import DecompositionParams
+from datagen.objects_config import ObjectsConfig
 
 
 @pytest.mark.parametrize(

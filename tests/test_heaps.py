@@ -15,10 +15,10 @@ import numpy as np
 import pytest
 
 from datagen import object_sets, objects, shapes
-from datagen.config import ObjectsConfig
 from datagen.errors import ObjectSetError
 from datagen.frozen import GEOMETRY_DISTRIBUTIONS, freeze_set, frozen_drift
 from datagen.generate import HeapWorker
+from datagen.objects_config import ObjectsConfig
 from pipelines import cache
 from pushdqn.heaps import HeapError, frozen_set_name, load_heap
 from tests.conftest import BENCHMARK_OBJECTS, tiny_datagen_config

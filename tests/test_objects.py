@@ -17,10 +17,10 @@ import numpy as np
 import pytest
 import trimesh
 
-from datagen import mesh_import, object_sets, objects, stage
-from datagen.config import ObjectsConfig
+from datagen import mesh_import, object_sets, objects, objects_stage
 from datagen.errors import MeshError, ObjectSetError
 from datagen.objects import DecompositionParams
+from datagen.objects_config import ObjectsConfig
 
 # The default (config) decomposition parameters: what the `objects` stage uses for the blocks.
 BLOCK_PARAMS = DecompositionParams.from_config(ObjectsConfig())
@@ -394,7 +394,7 @@ def test_run_objects_stage(blocks_decomposed, blocks_cache, tmp_path, monkeypatc
         log=logging.getLogger("test_objects"),
         report_progress=lambda done, total, unit, force=False: progress.append((done, total)),
     )
-    stage.run_objects(ctx)
+    objects_stage.run_objects(ctx)
     assert progress[-1] == (8, 8) and len(progress) == 8
     assert len(objects.load_assets(tmp_path)) == 8
 

@@ -736,3 +736,18 @@ def test_evaluation_code_stays_out_of_training_fingerprints():
     assert stage_code("train-pushdqn") - {"pushdqn.stage"} < stage_code("eval-pushdqn")
     # The dataset writer knows no torch, no viewer: its code is datagen's simulation and I/O.
     assert {m.split(".")[0] for m in stage_code("datagen")} == {"common", "datagen"}
+
+
+def test_the_decomposition_does_not_follow_the_dataset_settings():
+    # Decomposing an object set takes minutes to hours: editing a physics setting, the scene
+    # simulation or the COCO writer must not make a new objects run.
+    objects = stage_code("objects")
+    assert {"datagen.objects", "datagen.objects_stage", "datagen.object_sets"} <= objects
+    unrelated = {
+        "datagen.config",
+        "datagen.coco",
+        "datagen.sim",
+        "datagen.physics",
+        "datagen.stage",
+    }
+    assert not unrelated & objects

@@ -154,3 +154,19 @@ def _no_score(depth_m, instance_ids, n_objects):
 
     score = SimpleNamespace(score=0.0, n_true=0, n_false_neg=n_objects)
     return SimpleNamespace(score=score, prediction=None)
+
+
+def test_object_contacts_get_the_configured_friction_dimensions(blocks_assets):
+    # Torsional friction (condim 4) is what stops resting washers and pulleys spinning in place.
+    for condim in (3, 4):
+        heap_sim = HeapSim(blocks_assets, tiny_datagen_config(contact_condim=condim))
+        try:
+            hulls = [g for inst in heap_sim.scene.instances for g in inst.hull_geoms]
+            assert set(heap_sim.scene.model.geom_condim[hulls].tolist()) == {condim}
+            assert heap_sim.random_heap(seed=3, index=0).result.ok
+            data = heap_sim.data
+            assert data.ncon > 0 and set(data.contact.dim[: data.ncon].tolist()) == {condim}
+        finally:
+            heap_sim.close()
+    with pytest.raises(ValueError, match="contact_condim must be 3, 4 or 6"):
+        tiny_datagen_config(contact_condim=5)
