@@ -53,11 +53,12 @@ SETTLE_CHECK_EVERY = 10
 class BulletHeaps:
     """The generator's drop-settle-check-render loop written for PyBullet (DIRECT mode)."""
 
-    def __init__(self, assets: list[ObjectAsset], cfg: DatagenConfig) -> None:
+    def __init__(self, assets: list[ObjectAsset], cfg: DatagenConfig, mesh_dir: Path) -> None:
         import pybullet
 
         self.pb = pybullet
         self.cfg = cfg
+        self.mesh_dir = mesh_dir
         self.client = pybullet.connect(pybullet.DIRECT)
         pybullet.setGravity(0, 0, -9.81, physicsClientId=self.client)
         pybullet.setPhysicsEngineParameter(
@@ -67,6 +68,8 @@ class BulletHeaps:
         pybullet.createMultiBody(0, plane, physicsClientId=self.client)
         self.assets = assets
         self.radius_m: dict[int, float] = {}  # body id -> bounding radius of its type
+        self.steps = 0  # physics steps taken, rejected attempts included
+        self.unsettled = 0  # settles that ran out of steps (per drop and final)
         # Shapes are made once per type; bodies once per scene (createMultiBody reuses shapes).
         self.shapes = [self._shapes(a) for a in assets]
         self.view = pybullet.computeViewMatrix([0, 0, cfg.camera_height_m], [0, 0, 0], [0, 1, 0])
@@ -77,9 +80,17 @@ class BulletHeaps:
 
     def _shapes(self, asset: ObjectAsset) -> tuple[int, int, np.ndarray, np.ndarray]:
         pb = self.pb
+        # A compound of convex meshes only loads from files: one OBJ per hull.
+        files = []
+        for h, (vertices, faces) in enumerate(asset.hulls):
+            path = self.mesh_dir / f"{asset.name}_hull{h}.obj"
+            lines = [f"v {x:.9g} {y:.9g} {z:.9g}" for x, y, z in np.asarray(vertices)]
+            lines += [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in np.asarray(faces)]
+            path.write_text("\n".join(lines) + "\n")
+            files.append(str(path))
         collision = pb.createCollisionShapeArray(
-            shapeTypes=[pb.GEOM_MESH] * len(asset.hulls),
-            vertices=[np.asarray(v).tolist() for v, _ in asset.hulls],  # convex: vertices only
+            shapeTypes=[pb.GEOM_MESH] * len(files),
+            fileNames=files,
             physicsClientId=self.client,
         )
         visual = pb.createVisualShape(
@@ -145,7 +156,7 @@ class BulletHeaps:
             self.radius_m[body] = asset.bounding_radius_m
             bodies.append(body)
             self._settle(bodies, cfg.settle_max_steps)
-        self._settle(bodies, cfg.final_max_steps)
+        self._settle(bodies, cfg.final_settle_max_steps)
         return bodies, self._valid(bodies)
 
     def _top(self, bodies: list[int]) -> float:
@@ -161,11 +172,13 @@ class BulletHeaps:
         for _ in range(0, max_steps, SETTLE_CHECK_EVERY):
             for _ in range(SETTLE_CHECK_EVERY):
                 pb.stepSimulation(physicsClientId=self.client)
+            self.steps += SETTLE_CHECK_EVERY
             speeds = [pb.getBaseVelocity(b, physicsClientId=self.client) for b in bodies]
             lin = max(np.linalg.norm(v) for v, _ in speeds)
             ang = max(np.linalg.norm(w) for _, w in speeds)
             if lin < cfg.settle_linear_velocity_m_s and ang < cfg.settle_angular_velocity_rad_s:
                 return True
+        self.unsettled += 1
         return False
 
     def _valid(self, bodies: list[int]) -> bool:
@@ -213,7 +226,7 @@ def _xyzw_of(rotation: np.ndarray) -> list[float]:
 
 
 def run_bullet(assets: list[ObjectAsset], cfg: DatagenConfig, out: Path) -> dict:
-    heaps = BulletHeaps(assets, cfg)
+    heaps = BulletHeaps(assets, cfg, out)
     times = {"physics_s": 0.0, "render_s": 0.0, "encode_write_s": 0.0}
     rejected = 0
     wall0 = time.perf_counter()
@@ -242,6 +255,9 @@ def run_bullet(assets: list[ObjectAsset], cfg: DatagenConfig, out: Path) -> dict
     return {
         "scenes_per_hour": round(n / wall * 3600, 1),
         "per_scene_s": {k.removesuffix("_s"): round(v / n, 4) for k, v in times.items()},
+        "physics_steps_per_scene": round(heaps.steps / n, 1),
+        "ms_per_step": round(1000 * times["physics_s"] / max(heaps.steps, 1), 3),
+        "settles_out_of_steps": heaps.unsettled,
         "rejected_attempts": rejected,
     }
 
@@ -264,6 +280,8 @@ def run_toolkit(objects_dir: Path, cfg: DatagenConfig, out: Path) -> dict:
             "render": round(t["render_s"] / n, 4),
             "encode_write": round((t["encode_s"] + t["write_s"]) / n, 4),
         },
+        "physics_steps_per_scene": round(t["steps"] / n, 1),
+        "ms_per_step": round(1000 * t["physics_s"] / max(t["steps"], 1), 3),
         "rejected_attempts": t["rejected"],
     }
 

@@ -42,16 +42,21 @@ def machine() -> dict:
     }
 
 
+RESULTS_PATHSPEC = ":(exclude)benchmarks/results"
+
+
 def source_commit() -> str:
     """The git commit the toolkit runs from, with "+changes" when the tree has uncommitted edits
-    ("unknown" outside a git checkout): a benchmark's figures belong to exactly this code."""
+    ("unknown" outside a git checkout): a benchmark's figures belong to exactly this code.
+    Results under benchmarks/results/ are outputs, not code: a benchmark that wrote one does not
+    mark the next one's commit as changed."""
     root = Path(__file__).resolve().parents[1]
     try:
         commit = subprocess.run(
             ["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, check=True
         ).stdout.strip()
         dirty = subprocess.run(
-            ["git", "status", "--porcelain", "--untracked-files=no"],
+            ["git", "status", "--porcelain", "--untracked-files=no", "--", ".", RESULTS_PATHSPEC],
             cwd=root,
             capture_output=True,
             text=True,
