@@ -134,6 +134,9 @@ def bench_one_worker(objects_dir: Path, cfg, shards, out: Path) -> dict:
         "max_penetration_mm": round(times["max_penetration_m"] * 1000, 3),
         "mean_max_penetration_mm": round(times["mean_penetration_m"] * 1000, 3),
         f"rest_{REST_CHECK_S:g}s_largest_move_mm": _quantiles(moves, 1000.0),
+        f"rest_{REST_CHECK_S:g}s_heaps_over_1mm_or_1deg": int(
+            sum(m >= 1e-3 or t >= 1.0 for m, t in zip(moves, turns, strict=True))
+        ),
         f"rest_{REST_CHECK_S:g}s_largest_turn_deg": _quantiles(turns),
         "objects_per_scene_mean": round(float(np.mean([r["n_objects"] for r in stats])), 2),
         "heap_height_m": _quantiles([r["heap_height_m"] for r in stats]),

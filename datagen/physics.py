@@ -144,7 +144,7 @@ def drop_and_settle(
         steps, settled = prove_rest(scene, data, active, params, params.final_max_steps)
         total_steps += steps
     wake_all(scene.model, data)  # every contact of the final state, sleeping bodies' included
-    return _check(scene, data, tuple(active), params, total_steps, settled)
+    return check_heap(scene, data, tuple(active), params, total_steps, settled)
 
 
 def heap_poses(scene: CompiledScene, data: mujoco.MjData, active: Sequence[int]) -> np.ndarray:
@@ -192,7 +192,7 @@ def prove_rest(
     return steps, False
 
 
-def _check(
+def check_heap(
     scene: CompiledScene,
     data: mujoco.MjData,
     active: tuple[int, ...],
@@ -200,6 +200,8 @@ def _check(
     steps: int,
     settled: bool,
 ) -> HeapResult:
+    """The stability checks of a finished heap (call wake_all first: penetration is measured on
+    every contact): finite state, inside the workspace, penetration within the limit, at rest."""
     if not (np.all(np.isfinite(data.qpos)) and np.all(np.isfinite(data.qvel))):
         return HeapResult(active, False, "nan", steps, float("nan"), settled)
     pen = max_penetration(data)

@@ -13,6 +13,10 @@ from typing import Literal
 
 from common.config_fields import documented, documented_factory
 
+# Design section 10: (mask / confidence threshold, success threshold) per condition of the
+# paper's benchmark. The scorer's thresholds; the M ceiling of eval-maskrg reports each.
+CONDITIONS = {1: (0.80, 0.85), 2: (0.85, 0.85), 3: (0.85, 0.90)}
+
 Backbone = Literal["resnet50_fpn", "resnet18_fpn", "mobilenet_v3_fpn"]
 Norm = Literal["batch", "group"]
 Precision = Literal["auto", "bf16", "fp32"]
@@ -50,6 +54,9 @@ class ModelConfig:
     detections_per_image: int = documented(100, "most detections per image (COCO's maxDets is 100)")
     score_threshold: float = documented(0.05, "detections below this confidence are dropped")
     mask_head_layers: int = documented(4, "3x3 conv layers of the mask head (torchvision: 4)")
+    first_conv_fp32: bool = documented(
+        False, "run the backbone's first convolution in float32 under bf16 autocast"
+    )
 
     def __post_init__(self) -> None:
         if self.image_size != 0 and not 64 <= self.image_size <= 4096:
@@ -97,6 +104,19 @@ class MaskRGConfig:
     depth_far_m: float = documented(
         0.80, "depth mapped to 1 (farther, and missing returns, are clipped to 1)"
     )
+    input_encoding: Literal["depth", "height", "height_slopes"] = documented(
+        "depth",
+        "network input: depth (over depth_near_m..depth_far_m, in 3 channels), height (above the "
+        "table, over 0..height_range_m), or height_slopes (that height, then its x and y slopes)",
+    )
+    height_range_m: float = documented(
+        0.1, "heights mapped over 0..this by the height encodings (taller is clipped)"
+    )
+    train_crop_px: int = documented(
+        0,
+        "train on random crops of this side at the native scale (needs model.image_size 0); "
+        "inference sees whole images (0: train on whole images)",
+    )
     augment_flips: bool = documented(True, "random horizontal and vertical flips")
     augment_rot90: bool = documented(True, "random 90-degree rotations (top view: any is valid)")
     depth_noise_m: float = documented(
@@ -130,6 +150,13 @@ class MaskRGConfig:
             raise ValueError(
                 "checkpoint_every_iters, log_every_iters and val_every_epochs must be >= 1"
             )
+        if self.train_crop_px and (self.train_crop_px < 64 or self.model.image_size):
+            raise ValueError(
+                f"train_crop_px {self.train_crop_px}: crops must be >= 64 pixels and train at the "
+                "native scale: set maskrg.model.image_size=0 with them"
+            )
+        if self.height_range_m <= 0:
+            raise ValueError(f"height_range_m must be > 0, got {self.height_range_m}")
         if self.loader_workers < 0 or self.threads < 0 or self.max_train_images < 0:
             raise ValueError("loader_workers, threads and max_train_images must be >= 0")
 
@@ -153,6 +180,11 @@ class MaskRGEvalConfig:
         0.0, "only detections above this confidence count for the recall tables (0: COCO-style)"
     )
     overlays: int = documented(3, "best and worst scenes drawn as overlays (each)")
+    ceiling_conditions: tuple[tuple[float, float], ...] = documented(
+        tuple(CONDITIONS.values()),
+        "(mask/confidence threshold, success threshold) pairs the M ceiling is measured at on "
+        "the layouts stage's singulated layouts (default: the paper's Conditions 1-3)",
+    )
     precision: Precision = documented(
         "auto", "inference precision: auto (bf16 where faster), bf16, fp32"
     )
@@ -166,3 +198,8 @@ class MaskRGEvalConfig:
             raise ValueError(f"recall_ious must be IoUs in (0, 1), got {self.recall_ious}")
         if not 0.0 <= self.score_threshold < 1.0 or not 0.0 <= self.recall_confidence < 1.0:
             raise ValueError("score_threshold and recall_confidence must be in [0, 1)")
+        if any(t < self.score_threshold or not 0 < s < 1 for t, s in self.ceiling_conditions):
+            raise ValueError(
+                f"ceiling_conditions {self.ceiling_conditions}: each (threshold, success) needs a "
+                f"threshold >= score_threshold ({self.score_threshold}) and a success in (0, 1)"
+            )

@@ -17,7 +17,7 @@ import json
 from collections.abc import Iterator, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import NamedTuple
+from typing import Literal, NamedTuple
 
 import cv2
 import numpy as np
@@ -31,34 +31,92 @@ NORMALISED_MEAN = 0.5  # the [0, 1] depth is centred and scaled to about [-2, 2]
 NORMALISED_STD = 0.25
 
 
+Encoding = Literal["depth", "height", "height_slopes"]
+
+
 @dataclass(frozen=True)
 class Preprocessing:
-    """Depth in metres -> network input. Stored in every checkpoint: the scorer reproduces it."""
+    """Depth in metres -> network input. Stored in every checkpoint: the scorer reproduces it.
+
+    Encodings (`maskrg.input_encoding`):
+      depth          (clip((d - near) / (far - near), 0, 1) - mean) / std, in every channel;
+      height         the height above the table, h = table_depth_m - d, over [0, height_range_m]
+                     instead: the objects' own range gets the whole input scale;
+      height_slopes  that height, then its slopes along x and y (dh/dx, dh/dy: the tangent of
+                     the surface's tilt, from central differences over pixel_size_m), squashed
+                     by tanh: edges and faces stand out whatever their height.
+    """
 
     depth_near_m: float
     depth_far_m: float
     mean: float = NORMALISED_MEAN
     std: float = NORMALISED_STD
     channels: int = 3
+    encoding: Encoding = "depth"
+    table_depth_m: float = 0.0  # planar depth of the table: the camera height over it
+    height_range_m: float = 0.1
+    pixel_size_m: float = 0.0  # a pixel's footprint on the table (table_depth_m / focal length)
+
+    def __post_init__(self) -> None:
+        if self.encoding not in ("depth", "height", "height_slopes"):
+            raise ValueError(
+                f"unknown input encoding {self.encoding!r}: use depth, height or height_slopes"
+            )
+        if self.encoding != "depth" and (self.table_depth_m <= 0 or self.height_range_m <= 0):
+            raise ValueError(f"the {self.encoding} encoding needs table_depth_m and height_range_m")
+        if self.encoding == "height_slopes" and self.pixel_size_m <= 0:
+            raise ValueError("the height_slopes encoding needs pixel_size_m (the dataset's camera)")
 
     def normalise(self, depth_m: np.ndarray) -> np.ndarray:
-        """float32 HxW: (clip((d - near) / (far - near), 0, 1) - mean) / std. A missing return
-        (depth 0) is treated as the far plane, not as the nearest possible surface."""
-        depth = np.where(depth_m > 0, depth_m, self.depth_far_m).astype(np.float32)
-        unit = np.clip((depth - self.depth_near_m) / (self.depth_far_m - self.depth_near_m), 0, 1)
+        """float32 HxW, the first channel. A missing return (depth 0) is treated as the far
+        plane (depth) or the table (heights), not as the nearest possible surface."""
+        if self.encoding == "depth":
+            depth = np.where(depth_m > 0, depth_m, self.depth_far_m).astype(np.float32)
+            span = self.depth_far_m - self.depth_near_m
+            unit = np.clip((depth - self.depth_near_m) / span, 0, 1)
+        else:
+            unit = np.clip(self.height_m(depth_m) / self.height_range_m, 0, 1)
         return ((unit - self.mean) / self.std).astype(np.float32)
+
+    def height_m(self, depth_m: np.ndarray) -> np.ndarray:
+        """Height above the table (m, float32); missing returns are the table."""
+        depth = np.where(depth_m > 0, depth_m, self.table_depth_m).astype(np.float32)
+        return np.float32(self.table_depth_m) - depth
+
+    def planes(self, depth_m: np.ndarray) -> list[np.ndarray]:
+        """The input channels, each float32 HxW."""
+        first = self.normalise(depth_m)
+        if self.encoding != "height_slopes":
+            return [first] * self.channels
+        dh_drow, dh_dcol = np.gradient(self.height_m(depth_m) / np.float32(self.pixel_size_m))
+        # tanh(slope) / std: a 45-degree face is 0.76 / std, a vertical edge saturates at 1 / std.
+        return [first, np.tanh(dh_dcol) / self.std, np.tanh(-dh_drow) / self.std]
 
     def to_tensor(self, depth_m: np.ndarray) -> torch.Tensor:
         """The network input, channels x H x W float32."""
-        plane = torch.from_numpy(self.normalise(depth_m))
-        return plane.unsqueeze(0).expand(self.channels, -1, -1).contiguous()
+        return torch.from_numpy(np.stack(self.planes(depth_m)).astype(np.float32))
 
     def to_dict(self) -> dict:
         return asdict(self)
 
     @classmethod
     def from_dict(cls, data: dict) -> Preprocessing:
-        return cls(**data)
+        return cls(**data)  # fields a checkpoint predates keep their defaults: depth encoding
+
+
+def preprocessing_for(
+    encoding: Encoding, depth_near_m: float, depth_far_m: float, height_range_m: float, camera: dict
+) -> Preprocessing:
+    """The Preprocessing of a dataset whose dataset.json `camera` is given (top view)."""
+    table_depth_m = float(camera["height_m"])
+    return Preprocessing(
+        depth_near_m,
+        depth_far_m,
+        encoding=encoding,
+        table_depth_m=table_depth_m,
+        height_range_m=height_range_m,
+        pixel_size_m=table_depth_m / float(camera["K"][0][0]),
+    )
 
 
 @dataclass(frozen=True)
@@ -122,6 +180,26 @@ def augment_arrays(
     return np.ascontiguousarray(depth), np.ascontiguousarray(masks)
 
 
+MIN_CROPPED_PIXELS = 16  # an object with fewer pixels left in a crop is dropped from its targets
+
+
+def random_crop(
+    depth: np.ndarray, masks: np.ndarray, size: int, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray]:
+    """A `size` x `size` window of depth (H x W) and masks (N x H x W) at a uniformly random
+    offset. An object cut by the window keeps the part inside (the detector learns objects cut
+    by the image border, as a full image has them too); one with fewer than MIN_CROPPED_PIXELS
+    pixels left is dropped, since a sliver's box and mask carry no shape to learn."""
+    height, width = depth.shape
+    rows, cols = min(size, height), min(size, width)
+    top = int(rng.integers(height - rows + 1))
+    left = int(rng.integers(width - cols + 1))
+    depth = depth[top : top + rows, left : left + cols]
+    masks = masks[:, top : top + rows, left : left + cols]
+    keep = masks.reshape(len(masks), rows * cols).sum(axis=1) >= MIN_CROPPED_PIXELS
+    return np.ascontiguousarray(depth), np.ascontiguousarray(masks[keep])
+
+
 class DepthCocoDataset(torch.utils.data.Dataset):
     """One split of a datagen dataset folder (the folder holding dataset.json)."""
 
@@ -133,13 +211,16 @@ class DepthCocoDataset(torch.utils.data.Dataset):
         augment: Augment | None = None,
         seed: int = 0,
         max_images: int = 0,
+        crop_px: int = 0,
     ) -> None:
         self.root = Path(dataset_dir)
+        self.crop_px = crop_px
         self.split = split
         self.preprocessing = preprocessing
         self.augment = augment if augment is not None and augment.any else None
         self.seed = seed
         meta = read_dataset_meta(self.root)
+        self.camera: dict = meta["camera"]
         self.depth_scale_m = float(meta["depth_scale_m"])
         self.name = str(meta.get("name", self.root.name))
         self.annotation_file = self.root / "annotations" / f"{split}.json"
@@ -182,9 +263,12 @@ class DepthCocoDataset(torch.utils.data.Dataset):
     def __getitem__(self, key: int | SampleKey) -> tuple[torch.Tensor, dict]:
         epoch, index = (key.epoch, key.index) if isinstance(key, tuple) else (0, int(key))
         depth, masks = self.depth_m(index), self.masks(index)
-        if self.augment is not None:
+        if self.augment is not None or self.crop_px:
             rng = np.random.default_rng(np.random.SeedSequence([self.seed, epoch, index]))
-            depth, masks = augment_arrays(depth, masks, self.augment, rng)
+            if self.augment is not None:
+                depth, masks = augment_arrays(depth, masks, self.augment, rng)
+            if self.crop_px:
+                depth, masks = random_crop(depth, masks, self.crop_px, rng)
         return self.preprocessing.to_tensor(depth), self._target(index, masks)
 
     def _target(self, index: int, masks: np.ndarray) -> dict:
@@ -194,7 +278,9 @@ class DepthCocoDataset(torch.utils.data.Dataset):
             "labels": torch.ones(n, dtype=torch.int64),
             "masks": torch.from_numpy(masks),
             "image_id": torch.tensor(self.images[index]["id"], dtype=torch.int64),
-            "area": torch.from_numpy(masks.reshape(n, -1).sum(1).astype(np.float32)),
+            "area": torch.from_numpy(
+                masks.reshape(n, masks.shape[1] * masks.shape[2]).sum(1).astype(np.float32)
+            ),
             "iscrowd": torch.zeros(n, dtype=torch.int64),
         }
 

@@ -137,6 +137,40 @@ def _model_lines(m: dict) -> list[str]:
     ]
 
 
+def _ceiling_lines(c: dict | None) -> list[str]:
+    if c is None:
+        return ["Not measured: no layouts were given (the `layouts` stage makes them)."]
+    lines = [
+        f"Eq. 1's M on {c['layouts']} singulated layouts ({c['objects']} objects lying apart on "
+        "the table): the best score a pushing policy can reach with this scorer. A success "
+        "threshold above it cannot be won by pushing.",
+        "",
+        *_table(
+            ["condition", "mean M", "min M", "> 0.85", "> 0.90", "> success", "most missed types"],
+            [
+                [
+                    x["name"],
+                    f"{x['mean_M']:.3f}",
+                    f"{x['min_M']:.3f}",
+                    f"{x['share_above']['0.85']:.0%}",
+                    f"{x['share_above']['0.90']:.0%}",
+                    f"{x['share_above_success']:.0%}",
+                    _most_missed(x["missed_by_type"]),
+                ]
+                for x in c["conditions"]
+            ],
+        ),
+    ]
+    return lines
+
+
+def _most_missed(by_type: dict[str, dict], shown: int = 3) -> str:
+    worst = [(n, v) for n, v in by_type.items() if v["missed"]][:shown]
+    if not worst:
+        return "none"
+    return ", ".join(f"{n} {v['missed']}/{v['objects']}" for n, v in worst)
+
+
 def build_report(m: dict, overlays: dict[str, list[dict]]) -> str:
     """report.md: one section per aspect, numbers from the metrics dict only."""
     ious = m["settings"]["recall_ious"]
@@ -170,6 +204,7 @@ def build_report(m: dict, overlays: dict[str, list[dict]]) -> str:
                 "![precision-recall](pr_curve.png)",
             ],
         ),
+        ("M ceiling (singulated layouts)", _ceiling_lines(m.get("m_ceiling"))),
         ("Best and worst scenes", _overlay_lines(overlays, m["ranking_iou"])),
         ("Inference time", _inference_lines(m["inference_ms"])),
         ("Model", _model_lines(m)),

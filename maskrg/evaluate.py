@@ -37,6 +37,7 @@ import torch
 
 from common.files import write_text_atomic
 from common.torch_runtime import resolve_device, resolve_precision, set_threads
+from maskrg.ceiling import measure_ceiling
 from maskrg.checkpoint import load_model
 from maskrg.config import MaskRGEvalConfig
 from maskrg.data import DepthCocoDataset
@@ -160,15 +161,18 @@ def evaluate_predictions(
     inference: dict | None = None,
     checkpoint: Path | None = None,
     checkpoint_meta: dict | None = None,
+    ceiling: dict | None = None,
 ) -> dict:
     """Every output file from already-made COCO results on `dataset` (entries as
     maskrg.inference.coco_results makes them); returns the metrics dict. `inference` is the
-    timing block (None: not measured), `checkpoint_meta` load_model's meta (None: no model)."""
+    timing block (None: not measured), `checkpoint_meta` load_model's meta (None: no model),
+    `ceiling` the M ceiling section (maskrg.ceiling; None: no layouts)."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     metrics, stats, evals = compute_metrics(
         dataset, results, cfg, log, inference, checkpoint, checkpoint_meta
     )
+    metrics["m_ceiling"] = ceiling
     write_text_atomic(out_dir / "predictions.json", json.dumps(results))
     ref = REFERENCE_BACKEND
     plot_pr_curves(stats["segm"][ref], stats["bbox"][ref], out_dir / "pr_curve.png")
@@ -192,10 +196,16 @@ def evaluate_predictions(
 
 
 def evaluate_checkpoint(
-    checkpoint: Path, dataset_dir: Path, out_dir: Path, cfg: MaskRGEvalConfig, log: logging.Logger
+    checkpoint: Path,
+    dataset_dir: Path,
+    out_dir: Path,
+    cfg: MaskRGEvalConfig,
+    log: logging.Logger,
+    layouts_dir: Path | None = None,
 ) -> dict:
     """Predict cfg.split of the dataset folder with the checkpoint's model, then write the report
-    (see evaluate_predictions); returns the metrics dict."""
+    (see evaluate_predictions); with a `layouts_dir` (a layouts stage's dataset folder) the
+    report adds the M ceiling. Returns the metrics dict."""
     device = resolve_device(cfg.device)
     precision = resolve_precision(cfg.precision, device)
     set_threads(cfg.threads)
@@ -213,6 +223,12 @@ def evaluate_checkpoint(
         precision,
     )
     results, times = run_inference(model, dataset, device, precision, log)
+    ceiling = None
+    if layouts_dir is not None:
+        conditions = cfg.ceiling_conditions
+        ceiling = measure_ceiling(
+            model, preprocessing, layouts_dir, conditions, device, precision, log
+        )
     del model
     inference = {
         **timing_summary(times),
@@ -222,5 +238,5 @@ def evaluate_checkpoint(
         "score_threshold": cfg.score_threshold,
     }
     return evaluate_predictions(
-        dataset, results, out_dir, cfg, log, inference, Path(checkpoint), meta
+        dataset, results, out_dir, cfg, log, inference, Path(checkpoint), meta, ceiling
     )

@@ -17,6 +17,7 @@ from torchvision.models.detection import MaskRCNN
 from torchvision.models.detection.anchor_utils import AnchorGenerator
 from torchvision.models.detection.backbone_utils import mobilenet_backbone, resnet_fpn_backbone
 from torchvision.models.detection.mask_rcnn import MaskRCNNHeads
+from torchvision.models.detection.transform import GeneralizedRCNNTransform
 from torchvision.ops import MultiScaleRoIAlign
 
 from maskrg.config import ModelConfig
@@ -56,9 +57,41 @@ def build_backbone(cfg: ModelConfig) -> nn.Module:
     raise ValueError(f"unknown backbone '{cfg.backbone}'")
 
 
+class NativeScaleTransform(GeneralizedRCNNTransform):
+    """Batches images at their own size: nothing is resized, so crops of a scene train at the
+    scale whole scenes are scored at (torchvision's transform would rescale each image to its
+    min_size)."""
+
+    def resize(self, image: torch.Tensor, target: dict | None = None):
+        return image, target
+
+
+class Float32Conv(nn.Module):
+    """A convolution run in float32 under autocast: the network's input keeps its precision
+    (bf16's 8 mantissa bits would step a depth image in ~0.7 mm levels before the first layer
+    could see a 1 mm edge); every later layer runs in the autocast precision."""
+
+    def __init__(self, conv: nn.Conv2d) -> None:
+        super().__init__()
+        self.conv = conv
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        with torch.autocast(x.device.type, enabled=False):
+            return self.conv(x.float())
+
+
+def _first_conv_in_float32(backbone: nn.Module) -> None:
+    body = backbone.body
+    if hasattr(body, "conv1"):  # ResNets
+        body.conv1 = Float32Conv(body.conv1)
+    else:  # MobileNetV3: layer "0" is Conv2dNormActivation(conv, norm, activation)
+        body["0"][0] = Float32Conv(body["0"][0])
+
+
 def build_model(cfg: ModelConfig, native_size: int) -> MaskRCNN:
-    """A Mask R-CNN for `cfg` whose transform resizes images to cfg.image_size (0: keep the
-    dataset's `native_size`; torchvision's default would upscale everything to 800)."""
+    """A Mask R-CNN for `cfg` whose transform resizes images to cfg.image_size (0: no resizing,
+    images are seen at the dataset's `native_size`; torchvision's default would upscale
+    everything to 800)."""
     if len(cfg.anchor_sizes) != N_LEVELS:
         raise ValueError(
             f"anchor_sizes needs one size per feature level ({N_LEVELS}), got {cfg.anchor_sizes}"
@@ -69,6 +102,8 @@ def build_model(cfg: ModelConfig, native_size: int) -> MaskRCNN:
         aspect_ratios=(tuple(cfg.anchor_aspect_ratios),) * N_LEVELS,
     )
     backbone = build_backbone(cfg)
+    if cfg.first_conv_fp32:
+        _first_conv_in_float32(backbone)
     model = MaskRCNN(
         backbone,
         num_classes=NUM_CLASSES,
@@ -91,6 +126,11 @@ def build_model(cfg: ModelConfig, native_size: int) -> MaskRCNN:
         box_detections_per_img=cfg.detections_per_image,
         box_score_thresh=cfg.score_threshold,
     )
+    if not cfg.image_size:
+        t = model.transform
+        model.transform = NativeScaleTransform(
+            t.min_size, t.max_size, t.image_mean, t.image_std, size_divisible=t.size_divisible
+        )
     return keep_box_math_in_float32(model)
 
 

@@ -30,7 +30,14 @@ from common.torch_runtime import autocast, resolve_device, resolve_precision, se
 from maskrg import cocoeval
 from maskrg.checkpoint import load_checkpoint, model_meta, save_checkpoint
 from maskrg.config import MaskRGConfig
-from maskrg.data import Augment, DepthCocoDataset, EpochBatches, Preprocessing, collate
+from maskrg.data import (
+    Augment,
+    DepthCocoDataset,
+    EpochBatches,
+    collate,
+    preprocessing_for,
+    read_dataset_meta,
+)
 from maskrg.errors import TrainingError
 from maskrg.inference import coco_results, predict
 from maskrg.model import build_model
@@ -131,9 +138,14 @@ def train(
     precision = resolve_precision(cfg.precision, device)
     set_threads(cfg.threads)
 
-    prep = Preprocessing(cfg.depth_near_m, cfg.depth_far_m)
+    camera = read_dataset_meta(dataset_dir)["camera"]
+    prep = preprocessing_for(
+        cfg.input_encoding, cfg.depth_near_m, cfg.depth_far_m, cfg.height_range_m, camera
+    )
     augment = Augment(cfg.augment_flips, cfg.augment_rot90, cfg.depth_noise_m)
-    train_set = DepthCocoDataset(dataset_dir, "train", prep, augment, seed, cfg.max_train_images)
+    train_set = DepthCocoDataset(
+        dataset_dir, "train", prep, augment, seed, cfg.max_train_images, cfg.train_crop_px
+    )
     val_set = DepthCocoDataset(dataset_dir, "val", prep, None, seed, cfg.val_max_images)
     native_size = max(train_set.images[0]["height"], train_set.images[0]["width"])
     sampler = EpochBatches(len(train_set), cfg.batch_size, seed, cfg.epochs)

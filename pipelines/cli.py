@@ -191,7 +191,11 @@ def _cmd_eval_maskrg(args: argparse.Namespace) -> int:
     read_dataset_meta(dataset)  # a wrong folder fails here, before the model is loaded
     out = Path(args.out) if args.out else default_eval_dir(checkpoint, dataset)
     out.mkdir(parents=True, exist_ok=True)
-    metrics = evaluate_checkpoint(checkpoint, dataset, out, cfg, logging.getLogger("eval-maskrg"))
+    layouts = Path(args.layouts) if args.layouts else None
+    if layouts is not None:
+        read_dataset_meta(layouts)
+    log = logging.getLogger("eval-maskrg")
+    metrics = evaluate_checkpoint(checkpoint, dataset, out, cfg, log, layouts)
     log_summary(logging.getLogger("eval-maskrg"), metrics, out)
     return 0
 
@@ -230,14 +234,8 @@ def _cmd_play(args: argparse.Namespace) -> int:
     env = make_scored_env(load_assets(objects_dir), config.datagen, env_spec)
     try:
         out = Path(args.out or f"data/play/{spec.slug}_{heap.stem if heap else args.seed}")
-        records = play(
-            env,
-            make_policy(spec, config.pushdqn_eval.device),
-            out,
-            heap,
-            args.seed,
-            args.pushes,
-        )
+        policy = make_policy(spec, config.pushdqn_eval.device)
+        records = play(env, policy, out, heap, args.seed, args.pushes)
     finally:
         env.close()
     last = records[-1]
@@ -349,6 +347,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--checkpoint", required=True, help="a train-maskrg checkpoint (.pt)")
     p.add_argument("--dataset", required=True, help="dataset folder (holds dataset.json)")
+    p.add_argument(
+        "--layouts",
+        default=None,
+        help="a layouts run's dataset folder: adds the M ceiling (data/runs/layouts/<run>/dataset)",
+    )
     p.add_argument(
         "--out",
         default=None,

@@ -22,6 +22,7 @@ from typing import Any
 import tomli_w
 
 from datagen.config import DatagenConfig
+from datagen.layouts_config import LayoutsConfig
 from datagen.objects_config import ObjectsConfig
 from maskrg.config import MaskRGConfig, MaskRGEvalConfig
 from pipelines.errors import ConfigError
@@ -43,6 +44,7 @@ class Config:
     cache_root: str = field(default="data/cache", metadata={"help": "content-addressed caches"})
     objects: ObjectsConfig = field(default_factory=ObjectsConfig)
     datagen: DatagenConfig = field(default_factory=DatagenConfig)
+    layouts: LayoutsConfig = field(default_factory=LayoutsConfig)
     maskrg: MaskRGConfig = field(default_factory=MaskRGConfig)
     maskrg_eval: MaskRGEvalConfig = field(default_factory=MaskRGEvalConfig)
     pushdqn: PushDQNConfig = field(default_factory=PushDQNConfig)

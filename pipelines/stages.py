@@ -97,6 +97,16 @@ STAGES = StageRegistry(
             upstream_config=_objects_of_datagen,
         ),
         Stage(
+            name="layouts",
+            description="lay the dataset's objects out apart on the table: the scorer's M ceiling",
+            upstream=("objects",),
+            config_keys=("seed", "datagen", "layouts"),
+            unfingerprinted=("datagen.workers",),
+            packages=SIMULATION_PACKAGES,
+            entry="datagen.layouts_stage:run_layouts",
+            upstream_config=_objects_of_datagen,
+        ),
+        Stage(
             name="train-maskrg",
             description="train the depth-only Mask R-CNN reward generator",
             upstream=("datagen",),
@@ -115,7 +125,7 @@ STAGES = StageRegistry(
         Stage(
             name="eval-maskrg",
             description="COCO evaluation report of a trained Mask-RG",
-            upstream=("train-maskrg", "datagen"),
+            upstream=("train-maskrg", "datagen", "layouts"),
             config_keys=("maskrg_eval",),
             unfingerprinted=("maskrg_eval.threads",),
             packages=EVALUATION_PACKAGES,

@@ -11,9 +11,7 @@ from dataclasses import dataclass
 from typing import Literal
 
 from common.config_fields import documented
-
-# Design section 10: (mask / confidence threshold, success threshold) per condition.
-CONDITIONS = {1: (0.80, 0.85), 2: (0.85, 0.85), 3: (0.85, 0.90)}
+from maskrg.config import CONDITIONS  # noqa: F401  (the paper's conditions; pushdqn's users read them here)
 
 
 @dataclass(frozen=True)

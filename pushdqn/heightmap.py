@@ -72,16 +72,28 @@ def heightmaps(
     inside = valid & (row >= 0) & (row < side) & (col >= 0) & (col < side)
     flat = (row * side + col)[inside]
     z = np.maximum(points[inside, 2], 0.0)
-    # Highest point per cell: sort by (cell, z) and keep each cell's last entry.
-    order = np.lexsort((z, flat))
-    flat_sorted = flat[order]
-    last = np.r_[flat_sorted[1:] != flat_sorted[:-1], True]
+    # Group the points by cell with one stable sort of the cell numbers (a radix sort while they
+    # fit 16 bits, 224 x 224 does), then keep each cell's highest point: of equal heights the
+    # last in image order, as a stable sort by (cell, height) would.
+    keys = flat.astype(np.uint16 if side * side <= 2**16 else np.uint32)
+    order = np.argsort(keys, kind="stable")
+    flat_sorted, z_sorted = flat[order], z[order]
+    starts = np.flatnonzero(np.r_[True, flat_sorted[1:] != flat_sorted[:-1]])
+    cells = flat_sorted[starts]
     height = np.full(side * side, np.nan)
-    height[flat_sorted[last]] = z[order][last]
     colour_map = None
-    if colour is not None:
+    if len(starts):
+        cell_max = np.maximum.reduceat(z_sorted, starts)
+        height[cells] = cell_max
+        if colour is not None:
+            counts = np.diff(np.r_[starts, len(z_sorted)])
+            at_max = z_sorted == np.repeat(cell_max, counts)
+            highest = np.maximum.reduceat(np.where(at_max, np.arange(len(z_sorted)), -1), starts)
+            colour_map = np.zeros((side * side, 3), np.uint8)
+            colour_map[cells] = colour.reshape(-1, 3)[inside][order[highest]]
+    if colour is not None and colour_map is None:
         colour_map = np.zeros((side * side, 3), np.uint8)
-        colour_map[flat_sorted[last]] = colour.reshape(-1, 3)[inside][order][last]
+    if colour_map is not None:
         colour_map = colour_map.reshape(side, side, 3)
     height = height.reshape(side, side).astype(np.float32)
     holes = np.isnan(height)

@@ -15,7 +15,15 @@ from pipelines import cache, cli, runner
 from pipelines.config import load_config
 from pipelines.stages import STAGES
 
-BUILT = {"objects", "datagen", "train-maskrg", "eval-maskrg", "train-pushdqn", "eval-pushdqn"}
+BUILT = {
+    "objects",
+    "datagen",
+    "layouts",
+    "train-maskrg",
+    "eval-maskrg",
+    "train-pushdqn",
+    "eval-pushdqn",
+}
 
 
 @pytest.fixture(autouse=True)

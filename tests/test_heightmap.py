@@ -82,3 +82,41 @@ def test_changed_pixels_counts_moves_above_one_centimetre():
     after[0, :5] = 0.02
     after[1, :5] = 0.005  # below the 1 cm threshold
     assert changed_pixels(before, after) == 5
+
+
+def _highest_point_per_cell(depth_m, K, pose, workspace, colour):
+    """The heightmap's definition, one point at a time: a cell keeps its highest point, of equal
+    heights the last in image order."""
+    side = workspace.side_px
+    points = point_cloud(depth_m, K, pose).reshape(-1, 3)
+    height = np.full((side, side), np.nan)
+    colour_map = np.zeros((side, side, 3), np.uint8)
+    rows, cols = workspace.world_to_cell(points[:, 0], points[:, 1])
+    for point, rgb, row, col in zip(points, colour.reshape(-1, 3), rows, cols, strict=True):
+        if not (np.isfinite(point[2]) and 0 <= row < side and 0 <= col < side):
+            continue
+        z = max(point[2], 0.0)
+        if not z < height[row, col]:  # NaN (empty) or not lower: this point wins
+            height[row, col], colour_map[row, col] = z, rgb
+    return height, colour_map
+
+
+def test_heightmaps_keep_each_cells_highest_point_and_its_colour():
+    # Coarse cells and a bumpy, partly flat surface: many points per cell and many equal heights.
+    rng = np.random.default_rng(0)
+    side_px, f = 64, 80.0
+    K = np.array([[f, 0, side_px / 2], [0, f, side_px / 2], [0, 0, 1.0]])
+    pose = np.eye(4)
+    pose[:3, :3] = np.diag([1.0, -1.0, -1.0])
+    pose[:3, 3] = (0.0, 0.0, 0.75)
+    bumps = np.round(np.clip(rng.normal(0.0, 0.02, (side_px, side_px)), 0, None), 3)
+    depth = (0.75 - bumps).astype(np.float32)
+    depth[5, 7] = 0.0  # no return
+    colour = rng.integers(0, 255, (side_px, side_px, 3), dtype=np.uint8)
+    workspace = Workspace(size_m=0.4, resolution_m=0.02)
+    height, colour_map = heightmaps(depth, K, pose, workspace, colour)
+    expected_height, expected_colour = _highest_point_per_cell(depth, K, pose, workspace, colour)
+    filled = np.isfinite(expected_height)
+    assert filled.all()  # every cell is seen: the hole filling plays no part here
+    np.testing.assert_array_equal(height, expected_height.astype(np.float32))
+    np.testing.assert_array_equal(colour_map, expected_colour)

@@ -17,6 +17,8 @@ from maskrg.data import (
     SampleKey,
     augment_arrays,
     masks_to_boxes,
+    preprocessing_for,
+    random_crop,
     read_dataset_meta,
 )
 from maskrg.errors import DataError
@@ -33,6 +35,66 @@ def test_preprocessing_maps_the_range_and_missing_depth_to_the_far_plane():
     assert tensor.shape == (3, 2, 3) and tensor.dtype == torch.float32
     assert torch.equal(tensor[0], tensor[2])
     assert Preprocessing.from_dict(PREP.to_dict()) == PREP
+
+
+# A camera 0.75 m over the table with a focal length of 750 pixels: a pixel is 1 mm on the table.
+CAMERA = {"height_m": 0.75, "K": [[750.0, 0.0, 2.0], [0.0, 750.0, 2.0], [0.0, 0.0, 1.0]]}
+
+
+def test_the_height_encoding_spans_the_objects_range_and_missing_depth_is_the_table():
+    prep = preprocessing_for("height", 0.45, 0.80, 0.1, CAMERA)
+    assert prep.table_depth_m == 0.75 and prep.pixel_size_m == pytest.approx(1e-3)
+    depth = np.array([[0.75, 0.70, 0.65], [0.60, 0.80, 0.0]], np.float32)
+    unit = prep.normalise(depth) * prep.std + prep.mean
+    # 0, 5 and 10 cm above the table, 15 cm clipped to the range, below the table clipped to 0.
+    np.testing.assert_allclose(unit, [[0.0, 0.5, 1.0], [1.0, 0.0, 0.0]], atol=1e-5)
+    assert Preprocessing.from_dict(prep.to_dict()) == prep
+
+
+def test_the_slope_channels_are_the_tangent_of_the_surface_tilt():
+    prep = preprocessing_for("height_slopes", 0.45, 0.80, 0.1, CAMERA)
+    # A ramp rising 1 mm per pixel to the right (x) and flat along y: a 45-degree face.
+    height = np.tile(np.arange(8, dtype=np.float32) * 1e-3, (6, 1))
+    planes = prep.to_tensor(0.75 - height).numpy() * prep.std
+    assert planes.shape == (3, 6, 8)
+    np.testing.assert_allclose(planes[1], np.tanh(1.0), atol=1e-4)  # dh/dx = 1
+    np.testing.assert_allclose(planes[2], 0.0, atol=1e-6)  # dh/dy = 0
+    # Image rows run down = -y: a surface rising up the image has a positive y slope.
+    planes = prep.to_tensor(0.75 - height.T[::-1].copy()).numpy() * prep.std
+    np.testing.assert_allclose(planes[2], np.tanh(1.0), atol=1e-4)
+    with pytest.raises(ValueError, match="pixel_size_m"):
+        Preprocessing(0.45, 0.8, encoding="height_slopes", table_depth_m=0.75)
+
+
+def test_old_checkpoints_preprocessing_reads_as_the_depth_encoding():
+    old = {"depth_near_m": 0.45, "depth_far_m": 0.8, "mean": 0.5, "std": 0.25, "channels": 3}
+    assert Preprocessing.from_dict(old) == PREP and PREP.encoding == "depth"
+
+
+def test_a_random_crop_keeps_objects_cut_by_its_border_and_drops_slivers():
+    depth = np.arange(100 * 120, dtype=np.float32).reshape(100, 120)
+    masks = np.zeros((3, 100, 120), np.uint8)
+    masks[0, 0:100, 0:120] = 1  # everywhere: always in the crop, cut to its window
+    masks[1, 0:2, 0:2] = 1  # 4 pixels in a corner: at most a sliver in any crop
+    masks[2, 40:60, 50:70] = 1
+    for seed in range(20):
+        crop, kept = random_crop(depth, masks, 64, np.random.default_rng(seed))
+        assert crop.shape == (64, 64) and kept.shape[1:] == (64, 64)
+        top, left = divmod(int(crop[0, 0]), 120)  # the window's offset, read back from depth
+        np.testing.assert_array_equal(crop, depth[top : top + 64, left : left + 64])
+        inside = masks[:, top : top + 64, left : left + 64].reshape(3, -1).sum(1)
+        expected = [m for m, n in zip(masks, inside, strict=True) if n >= 16]
+        np.testing.assert_array_equal(kept, [m[top : top + 64, left : left + 64] for m in expected])
+        assert int(kept[0].sum()) == 64 * 64
+
+
+def test_crops_are_reproducible_and_follow_the_epoch(maskrg_dataset):
+    ds = DepthCocoDataset(maskrg_dataset, "train", PREP, seed=3, crop_px=32)
+    a, ta = ds[SampleKey(0, 1)]
+    b, tb = ds[SampleKey(0, 1)]
+    assert a.shape[1:] == (32, 32) and torch.equal(a, b) and torch.equal(ta["masks"], tb["masks"])
+    others = [ds[SampleKey(e, 1)][0] for e in range(1, 6)]
+    assert any(not torch.equal(a, o) for o in others)
 
 
 def test_masks_to_boxes_encloses_every_pixel():

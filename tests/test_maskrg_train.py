@@ -14,7 +14,13 @@ import torch
 from maskrg import train as train_mod
 from maskrg.checkpoint import load_checkpoint, load_model
 from maskrg.config import MaskRGConfig, ModelConfig
-from maskrg.data import DepthCocoDataset, Preprocessing, collate
+from maskrg.data import (
+    DepthCocoDataset,
+    Preprocessing,
+    collate,
+    preprocessing_for,
+    read_dataset_meta,
+)
 from maskrg.errors import CheckpointError, TrainingError
 from maskrg.model import build_model
 
@@ -67,7 +73,7 @@ def uninterrupted(maskrg_dataset, tmp_path_factory) -> Path:
     return run_dir
 
 
-def test_training_writes_finite_losses_checkpoints_logs_and_curves(uninterrupted):
+def test_training_writes_finite_losses_checkpoints_logs_and_curves(uninterrupted, maskrg_dataset):
     records = _losses(uninterrupted)
     assert [r["iteration"] for r in records] == list(range(1, 9))
     assert all(torch.isfinite(torch.tensor(r["loss"])) for r in records)
@@ -81,13 +87,21 @@ def test_training_writes_finite_losses_checkpoints_logs_and_curves(uninterrupted
     assert {"model", "optimizer", "scheduler", "rng", "preprocessing", "config", "best"} <= set(
         state
     )
-    assert state["preprocessing"] == Preprocessing(TINY.depth_near_m, TINY.depth_far_m).to_dict()
+    assert state["preprocessing"] == _expected_preprocessing(maskrg_dataset).to_dict()
 
 
-def test_a_checkpoint_loads_as_a_frozen_model_with_its_preprocessing(uninterrupted):
+def _expected_preprocessing(dataset_dir: Path) -> Preprocessing:
+    """The config's depth encoding with the dataset's camera (height and pixel footprint)."""
+    camera = read_dataset_meta(dataset_dir)["camera"]
+    prep = preprocessing_for("depth", TINY.depth_near_m, TINY.depth_far_m, 0.1, camera)
+    assert prep.table_depth_m == camera["height_m"] > 0
+    return prep
+
+
+def test_a_checkpoint_loads_as_a_frozen_model_with_its_preprocessing(uninterrupted, maskrg_dataset):
     model, prep, meta = load_model(uninterrupted / "checkpoints" / "best.pt")
     assert not model.training and not any(p.requires_grad for p in model.parameters())
-    assert prep == Preprocessing(TINY.depth_near_m, TINY.depth_far_m)
+    assert prep == _expected_preprocessing(maskrg_dataset)
     assert meta["iteration"] == meta["best"]["iteration"]
 
 
@@ -256,3 +270,35 @@ def test_a_one_pixel_object_gives_a_finite_box_loss_under_bf16():
     with torch.autocast("cpu", dtype=torch.bfloat16):
         losses = model([torch.zeros(3, 512, 512)], [target])
     assert all(torch.isfinite(v).item() for v in losses.values()), losses
+
+
+def test_native_crops_with_height_slopes_train_and_score_whole_images(maskrg_dataset, tmp_path):
+    # 64x64 crops of the 128x128 scenes at native scale, the height-and-slopes input and a
+    # float32 first convolution: training runs, and the model predicts on whole images.
+    model_cfg = replace(TINY_MODEL, image_size=0, first_conv_fp32=True)
+    cfg = replace(
+        TINY,
+        model=model_cfg,
+        epochs=1,
+        max_train_images=4,
+        input_encoding="height_slopes",
+        train_crop_px=64,
+        precision="bf16",
+    )
+    train_mod.train(maskrg_dataset, tmp_path, cfg, seed=0, log=LOG)
+    records = _losses(tmp_path)
+    assert len(records) == 2 and all(torch.isfinite(torch.tensor(r["loss"])) for r in records)
+    model, prep, _ = load_model(tmp_path / "checkpoints" / "last.pt")
+    assert prep.encoding == "height_slopes" and prep.pixel_size_m > 0
+    dataset = DepthCocoDataset(maskrg_dataset, "test", prep)
+    image, _ = dataset[0]
+    assert image.shape == (3, 128, 128) and not torch.equal(image[1], image[0])
+    with torch.inference_mode(), torch.autocast("cpu", dtype=torch.bfloat16):
+        (out,) = model([image])
+    assert out["masks"].shape[-2:] == (128, 128)  # whole image, at its own size
+
+
+def test_crops_need_the_native_scale():
+    replace(TINY, train_crop_px=64)  # TINY_MODEL sees native images (image_size 0)
+    with pytest.raises(ValueError, match="image_size=0"):
+        replace(TINY, model=replace(TINY_MODEL, image_size=256), train_crop_px=64)

@@ -84,7 +84,7 @@ def test_penetration_between_sleeping_bodies_is_measured_and_rejects_the_heap(si
     data.qpos[sim.scene.instances[second].qpos_adr] = 0.045
     wake_all(model, data)
     assert physics.max_penetration(data) == pytest.approx(0.005, abs=0.0015)
-    result = physics._check(sim.scene, data, (first, second), sim.params, 0, True)
+    result = physics.check_heap(sim.scene, data, (first, second), sim.params, 0, True)
     assert (result.ok, result.reason) == (False, "penetration")
 
 

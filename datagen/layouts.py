@@ -1,0 +1,127 @@
+"""Singulated layouts: a heap's worth of objects resting apart on the table, all in view.
+
+A push can at best separate a heap's objects. How well the scorer segments the objects lying
+alone is therefore the ceiling of every pushing policy's score (the M ceiling eval-maskrg
+reports): a scorer that misses a part lying alone cannot reward the push that isolated it.
+
+A layout draws its objects as a dataset scene does (datagen.min_objects..max_objects, at most
+max_instances of a type), as many as fit, and drops each from just above the table with a
+uniformly random orientation onto a cell of a jittered square grid over the workspace (cells
+wide enough that bounding circles keep `gap_m` apart, shuffled), so every object comes to rest
+in a pose of its own with a random yaw. A layout in which an object rolled out of the workspace
+or into another, or that did not come to rest, is drawn again from the next derived seed.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import mujoco
+import numpy as np
+
+from datagen import physics
+from datagen.errors import SimulationError
+from datagen.generate import HeapWorker
+from datagen.layouts_config import LayoutsConfig
+from datagen.scene import activate, park_all, wake_all
+from datagen.sim import DroppedHeap
+
+LAYOUT_STREAM = (
+    2**32 - 2
+)  # SeedSequence([seed, LAYOUT_STREAM, index, attempt]); scenes: [seed, i, a]
+DROP_HEIGHT_M = 0.002  # above the table, under the bounding sphere: a short tumble to rest
+
+
+def layout_rng(seed: int, index: int, attempt: int) -> np.random.Generator:
+    return np.random.default_rng(np.random.SeedSequence([seed, LAYOUT_STREAM, index, attempt]))
+
+
+def grid_capacity(largest_radius_m: float, side_m: float, gap_m: float) -> int:
+    """How many objects of this bounding radius a square grid over `side_m` holds."""
+    per_row = int(side_m // (2 * largest_radius_m + gap_m))
+    return per_row * per_row
+
+
+def grid_positions(
+    radii_m: Sequence[float], side_m: float, gap_m: float, rng: np.random.Generator
+) -> np.ndarray:
+    """Centres (n x 2, m) on a square grid over [-side_m / 2, side_m / 2]^2: shuffled cells of
+    side 2 * max(radius) + gap_m, each centre jittered within its cell so that neighbouring
+    bounding circles stay at least gap_m apart."""
+    n = len(radii_m)
+    cell = 2 * max(radii_m) + gap_m
+    per_row = int(side_m // cell)
+    if per_row * per_row < n:
+        raise SimulationError(
+            f"{n} objects do not fit a {per_row}x{per_row} grid of {cell * 100:.1f} cm cells on "
+            f"the {side_m:.3f} m workspace; lower datagen.max_objects or layouts.gap_m"
+        )
+    cells = rng.permutation(per_row * per_row)[:n]
+    rows, cols = np.divmod(cells, per_row)
+    start = -per_row * cell / 2 + cell / 2
+    centres = np.stack([start + cols * cell, start + rows * cell], axis=1)
+    slack = np.maximum(cell / 2 - np.asarray(radii_m) - gap_m / 2, 0.0)
+    return centres + rng.uniform(-1, 1, size=(n, 2)) * slack[:, None]
+
+
+def objects_touching(worker: HeapWorker) -> bool:
+    """Whether any two objects are in contact."""
+    data, lookup = worker.data, worker.scene.geom_to_instance
+    for contact in data.contact[: data.ncon]:
+        a, b = lookup[contact.geom1], lookup[contact.geom2]
+        if a and b and a != b:
+            return True
+    return False
+
+
+class LayoutWorker(HeapWorker):
+    """A HeapWorker whose heaps are singulated layouts: making, describing and writing a
+    layout is making, describing and writing a scene (its scene file records its poses; its
+    `seed` entry is [seed, index, attempt] of the layout stream, LAYOUT_STREAM)."""
+
+    layouts: LayoutsConfig = LayoutsConfig()
+
+    def capacity(self) -> int:
+        largest = max(a.bounding_radius_m for a in self.scene.assets)
+        return grid_capacity(largest, self.cfg.workspace_size_m, self.layouts.gap_m)
+
+    def random_heap(self, seed: int, index: int) -> DroppedHeap:
+        rejected: list[dict] = []
+        steps = 0
+        for attempt in range(self.layouts.max_attempts):
+            rng = layout_rng(seed, index, attempt)
+            n = int(rng.integers(self.cfg.min_objects, self.cfg.max_objects + 1))
+            instances = physics.choose_instances(self.scene, min(n, self.capacity()), rng)
+            result = self.singulate(instances, rng)
+            steps += result.steps
+            if result.ok:
+                return DroppedHeap(result, attempt, rejected, steps)
+            rejected.append({"attempt": attempt, "reason": result.reason})
+        reasons = ", ".join(r["reason"] for r in rejected)
+        raise SimulationError(
+            f"layout {index}: all {self.layouts.max_attempts} attempts failed ({reasons}); raise "
+            "layouts.gap_m (objects rolled into each other) or layouts.max_attempts"
+        )
+
+    def singulate(self, instances: Sequence[int], rng: np.random.Generator) -> physics.HeapResult:
+        """Drop `instances` apart on the table, let them come to rest, and check the layout."""
+        scene, data, params = self.scene, self.data, self.params
+        radii = [scene.assets[scene.instances[i].asset_index].bounding_radius_m for i in instances]
+        xy = grid_positions(radii, self.cfg.workspace_size_m, self.layouts.gap_m, rng)
+        park_all(scene, data)
+        for index, (x, y), radius in zip(instances, xy, radii, strict=True):
+            pos = np.array([x, y, radius + DROP_HEIGHT_M])
+            activate(scene, data, index, pos, physics.random_quaternion(rng))
+        mujoco.mj_forward(scene.model, data)
+        self.active = list(instances)
+        steps, settled = physics.settle(scene, data, instances, params, params.final_max_steps)
+        if settled and params.rest_window_s > 0:
+            more, settled = physics.prove_rest(
+                scene, data, instances, params, params.final_max_steps
+            )
+            steps += more
+        wake_all(scene.model, data)  # every contact, sleeping bodies' included
+        result = physics.check_heap(scene, data, tuple(instances), params, steps, settled)
+        if result.ok and objects_touching(self):
+            return physics.HeapResult(result.instances, False, "touching", steps, 0.0, settled)
+        return result

@@ -1,0 +1,116 @@
+"""The M ceiling: the scorer's Eq. 1 score on singulated layouts (the `layouts` stage).
+
+A push can at best leave a heap's objects lying apart. On such layouts the scorer's M is the
+highest score any policy can reach with it, so a condition whose success threshold lies above
+it cannot be won by pushing. Per condition (confidence and IoU threshold, success threshold):
+mean M over the layouts, the share of layouts above 0.85 and 0.90, and, per object type, how
+often an object lying alone was not a true detection.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from maskrg.data import DepthCocoDataset, Preprocessing
+from maskrg.inference import Prediction, timed_predict
+from maskrg.matching import scene_object_count
+from maskrg.scorer import segmentation_score
+
+LAYOUT_SPLIT = "test"  # the layouts stage writes every layout into its test split
+SHARE_THRESHOLDS = (0.85, 0.90)
+
+
+def label_image(masks: np.ndarray) -> np.ndarray:
+    """Instance ids (k + 1 for mask k, 0 = background) from disjoint N x H x W masks."""
+    labels = np.zeros(masks.shape[1:], np.int32)
+    for k, mask in enumerate(masks):
+        labels[mask.astype(bool)] = k + 1
+    return labels
+
+
+def condition_name(threshold: float, success: float) -> str:
+    return f"mask/confidence {threshold:.2f}, success {success:.2f}"
+
+
+def ceiling_of_predictions(
+    dataset: DepthCocoDataset,
+    predictions: Sequence[Prediction],
+    conditions: Sequence[tuple[float, float]],
+) -> dict[str, Any]:
+    """The ceiling section from one prediction per layout (made at a confidence below every
+    condition's threshold: segmentation_score applies each threshold itself)."""
+    layouts = []
+    for index, pred in enumerate(predictions):
+        image = dataset.images[index]
+        anns = dataset.annotations[image["id"]]
+        n_objects = scene_object_count(dataset.root, image) or len(anns)
+        layouts.append((label_image(dataset.masks(index)), n_objects, anns, pred))
+    section: dict[str, Any] = {
+        "layouts": len(layouts),
+        "objects": int(sum(n for _, n, _, _ in layouts)),
+        "conditions": [],
+    }
+    for threshold, success in conditions:
+        scores, missed, seen = [], {}, {}
+        for labels, n_objects, anns, pred in layouts:
+            s = segmentation_score(pred, labels, n_objects, threshold, threshold)
+            scores.append(s.score)
+            found = {gt for gt, _ in s.matches}
+            for k, ann in enumerate(anns):  # label k + 1 is annotation k
+                name = ann.get("object_name", "object")
+                seen[name] = seen.get(name, 0) + 1
+                missed[name] = missed.get(name, 0) + int(k + 1 not in found)
+        m = np.asarray(scores)
+        section["conditions"].append(
+            {
+                "name": condition_name(threshold, success),
+                "threshold": threshold,
+                "success": success,
+                "mean_M": round(float(m.mean()), 4),
+                "min_M": round(float(m.min()), 4),
+                "share_above": {
+                    f"{t:.2f}": round(float((m > t).mean()), 4) for t in SHARE_THRESHOLDS
+                },
+                "share_above_success": round(float((m > success).mean()), 4),
+                "missed_by_type": {
+                    name: {"missed": missed[name], "objects": seen[name]}
+                    for name in sorted(seen, key=lambda k: (-missed[k] / seen[k], k))
+                },
+            }
+        )
+    return section
+
+
+def measure_ceiling(
+    model: torch.nn.Module,
+    preprocessing: Preprocessing,
+    layouts_dir: Path,
+    conditions: Sequence[tuple[float, float]],
+    device: torch.device,
+    precision: str,
+    log: logging.Logger,
+) -> dict[str, Any]:
+    """Predict every layout of a layouts dataset folder, then score it per condition. The model's
+    score threshold must be at or below the lowest condition threshold."""
+    dataset = DepthCocoDataset(layouts_dir, LAYOUT_SPLIT, preprocessing)
+    predictions = [
+        timed_predict(model, dataset[index][0], device, precision)[0]
+        for index in range(len(dataset))
+    ]
+    section = ceiling_of_predictions(dataset, predictions, conditions)
+    section["dataset"] = {"path": str(Path(layouts_dir).resolve()), "name": dataset.name}
+    for c in section["conditions"]:
+        log.info(
+            "M ceiling (%s): mean %.3f, %.0f%% of %d layouts above the success threshold",
+            c["name"],
+            c["mean_M"],
+            100 * c["share_above_success"],
+            section["layouts"],
+        )
+    return section
