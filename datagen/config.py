@@ -63,7 +63,9 @@ class DatagenConfig:
         0.001, "a scene whose deepest contact penetration exceeds this is rejected (1 mm)"
     )
     max_scene_attempts: int = documented(
-        8, "attempts (fresh derived seeds) before a scene is a hard error"
+        32,
+        "attempts (fresh derived seeds) before a scene is a hard error (up to 40% of first "
+        "attempts are rejected on parts heaps: 8 failed in a row once in 2,000 scenes)",
     )
     friction_cone: Literal["elliptic", "pyramidal"] = documented(
         "elliptic",
