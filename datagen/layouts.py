@@ -1,20 +1,23 @@
-"""Singulated layouts: a heap's worth of objects resting apart on the table, all in view.
+"""Singulated layouts: a heap's objects resting apart on the table, all in view.
 
 A push can at best separate a heap's objects. How well the scorer segments the objects lying
 alone is therefore the ceiling of every pushing policy's score (the M ceiling eval-maskrg
 reports): a scorer that misses a part lying alone cannot reward the push that isolated it.
 
-A layout draws its objects as a dataset scene does (datagen.min_objects..max_objects, at most
-max_instances of a type), as many as fit, and drops each from just above the table with a
-uniformly random orientation onto a cell of a jittered square grid over the workspace (cells
-wide enough that bounding circles keep `gap_m` apart, shuffled), so every object comes to rest
-in a pose of its own with a random yaw. A layout in which an object rolled out of the workspace
-or into another, or that did not come to rest, is drawn again from the next derived seed.
+Layout heap h draws its objects as a dataset scene does (datagen.min_objects..max_objects, at
+most max_instances of a type). A heap of 24-32 parts does not fit the workspace apart, so its
+objects are dealt over the fewest layouts a grid holds (`LayoutWorker.plan`); eval-maskrg puts
+the heap's score back together from its layouts. In a layout each object drops from just above
+the table with a uniformly random orientation onto a cell of a jittered square grid (cells
+wide enough that bounding circles keep `gap_m` apart, shuffled), so it comes to rest in a pose
+of its own with a random yaw. A layout in which an object rolled out of the workspace or into
+another, or that did not come to rest, is laid out again from the next derived seed.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import mujoco
 import numpy as np
@@ -32,8 +35,18 @@ LAYOUT_STREAM = (
 DROP_HEIGHT_M = 0.002  # above the table, under the bounding sphere: a short tumble to rest
 
 
-def layout_rng(seed: int, index: int, attempt: int) -> np.random.Generator:
-    return np.random.default_rng(np.random.SeedSequence([seed, LAYOUT_STREAM, index, attempt]))
+def layout_rng(seed: int, heap: int, *stream: int) -> np.random.Generator:
+    """Heap `heap`'s objects (no `stream`), or the placement of one of its layouts (stream:
+    part, attempt)."""
+    return np.random.default_rng(np.random.SeedSequence([seed, LAYOUT_STREAM, heap, *stream]))
+
+
+@dataclass(frozen=True)
+class PlannedLayout:
+    heap: int  # the heap whose objects this layout shows
+    part: int  # which of the heap's layouts
+    heap_objects: int  # objects in the whole heap
+    instances: tuple[int, ...]  # the ones laid out here
 
 
 def grid_capacity(largest_radius_m: float, side_m: float, gap_m: float) -> int:
@@ -80,19 +93,34 @@ class LayoutWorker(HeapWorker):
     `seed` entry is [seed, index, attempt] of the layout stream, LAYOUT_STREAM)."""
 
     layouts: LayoutsConfig = LayoutsConfig()
+    planned: tuple[PlannedLayout, ...] = ()  # scene index -> layout (set by `plan`)
 
     def capacity(self) -> int:
         largest = max(a.bounding_radius_m for a in self.scene.assets)
         return grid_capacity(largest, self.cfg.workspace_size_m, self.layouts.gap_m)
 
+    def plan(self, seed: int, heaps: int) -> tuple[PlannedLayout, ...]:
+        """Every layout of `heaps` heaps, in scene-index order: heap h's objects dealt round
+        the fewest layouts the grid holds."""
+        cap = self.capacity()
+        planned = []
+        for heap in range(heaps):
+            rng = layout_rng(seed, heap)
+            n = int(rng.integers(self.cfg.min_objects, self.cfg.max_objects + 1))
+            instances = physics.choose_instances(self.scene, n, rng)
+            parts = -(-n // cap)
+            planned += [PlannedLayout(heap, p, n, tuple(instances[p::parts])) for p in range(parts)]
+        self.planned = tuple(planned)
+        return self.planned
+
     def random_heap(self, seed: int, index: int) -> DroppedHeap:
+        """Layout `index` of the plan, attempt after attempt until one passes its checks."""
+        layout = self.planned[index]
         rejected: list[dict] = []
         steps = 0
         for attempt in range(self.layouts.max_attempts):
-            rng = layout_rng(seed, index, attempt)
-            n = int(rng.integers(self.cfg.min_objects, self.cfg.max_objects + 1))
-            instances = physics.choose_instances(self.scene, min(n, self.capacity()), rng)
-            result = self.singulate(instances, rng)
+            rng = layout_rng(seed, layout.heap, layout.part, attempt)
+            result = self.singulate(layout.instances, rng)
             steps += result.steps
             if result.ok:
                 return DroppedHeap(result, attempt, rejected, steps)

@@ -15,7 +15,9 @@ class LayoutsConfig:
     """Heaps' worth of objects laid out apart on the table: what eval-maskrg scores as the M
     ceiling (no push can make a heap easier to segment than its objects lying alone)."""
 
-    count: int = documented(40, "singulated layouts to make")
+    count: int = documented(
+        20, "heaps whose objects are laid out apart (each over as many layouts as it needs)"
+    )
     gap_m: float = documented(
         0.02, "least free space between the bounding circles of neighbouring objects"
     )

@@ -1,9 +1,10 @@
 """The `layouts` stage, as the pipeline runner calls it: singulated layouts of the dataset's
 object set, written as a dataset folder whose test split holds every layout.
 
-A dataset folder like any other (`pipelines validate` and `pipelines view` read it): eval-maskrg
-scores the scorer on it (the M ceiling). Small (layouts.count, 40 by default) and made in one
-shard, after which a rerun has nothing left to do.
+A dataset folder like any other (`pipelines validate` and `pipelines view` read it), plus
+`layout_heaps.json`: which heap each layout shows and how many objects that heap has, so that
+eval-maskrg scores the scorer per heap (the M ceiling). Small (layouts.count heaps, 20 by
+default, about 3 layouts each) and made in one shard, after which a rerun has nothing to do.
 """
 
 from __future__ import annotations
@@ -12,7 +13,10 @@ import dataclasses
 import importlib.metadata
 from pathlib import Path
 
+from common.files import write_json_atomic
+
 SPLIT_FRACTIONS = (0.0, 0.0, 1.0)  # every layout in the test split
+HEAPS_FILE = "layout_heaps.json"  # scene index -> heap, part, objects in the heap
 
 
 def run_layouts(ctx) -> None:
@@ -25,29 +29,36 @@ def run_layouts(ctx) -> None:
     from datagen.sim import camera_of
 
     layouts = ctx.config.layouts
-    cfg = dataclasses.replace(
-        ctx.config.datagen, scenes=layouts.count, split_fractions=SPLIT_FRACTIONS
-    )
     seed = ctx.config.seed
     objects_dir = Path(ctx.upstream["objects"])
     dataset_dir = ctx.run_dir / writer.DATASET_DIR
-    for sub in ("depth", "scenes", "annotations") + (("rgb",) if cfg.write_rgb else ()):
-        (dataset_dir / sub).mkdir(parents=True, exist_ok=True)
-
-    (shard,) = writer.plan_shards(layouts.count, layouts.count)
-    worker = LayoutWorker(load_assets(objects_dir), cfg, seed)
+    worker = LayoutWorker(load_assets(objects_dir), ctx.config.datagen, seed)
     worker.layouts = layouts
     try:
+        planned = worker.plan(seed, layouts.count)
+        cfg = dataclasses.replace(
+            ctx.config.datagen, scenes=len(planned), split_fractions=SPLIT_FRACTIONS
+        )
+        worker.cfg = cfg
+        for sub in ("depth", "scenes", "annotations") + (("rgb",) if cfg.write_rgb else ()):
+            (dataset_dir / sub).mkdir(parents=True, exist_ok=True)
+        (shard,) = writer.plan_shards(len(planned), len(planned))
         if writer.read_shard(ctx.run_dir, shard) is None:
             ctx.log.info(
-                "laying out %d singulated layouts of set '%s' (at most %d objects each)",
+                "laying out the objects of %d heaps of set '%s' apart: %d layouts of at most %d",
                 layouts.count,
                 cfg.objects,
+                len(planned),
                 worker.capacity(),
             )
             worker.run_shard(shard, ctx.run_dir)
     finally:
         worker.close()
+    heaps = [
+        {"scene_index": i, "heap": p.heap, "part": p.part, "heap_objects": p.heap_objects}
+        for i, p in enumerate(planned)
+    ]
+    write_json_atomic(dataset_dir / HEAPS_FILE, {"heaps": layouts.count, "layouts": heaps})
     metadata = {
         "name": f"{cfg.objects}-layouts-seed{seed}-{layouts.count}",
         "seed": seed,

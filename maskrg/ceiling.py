@@ -2,13 +2,17 @@
 
 A push can at best leave a heap's objects lying apart. On such layouts the scorer's M is the
 highest score any policy can reach with it, so a condition whose success threshold lies above
-it cannot be won by pushing. Per condition (confidence and IoU threshold, success threshold):
-mean M over the layouts, the share of layouts above 0.85 and 0.90, and, per object type, how
-often an object lying alone was not a true detection.
+it cannot be won by pushing. A heap's objects are spread over several layouts (they do not fit
+the workspace apart); its M is Eq. 1 over all of them: the IoUs of its true detections summed
+over its layouts, over its object count, minus 0.02 per object missed in any. Per condition
+(confidence and IoU threshold, success threshold): mean and least M over the heaps, the share
+of heaps above 0.85, 0.90 and the success threshold, and, per object type, how often an object
+lying alone was not a true detection.
 """
 
 from __future__ import annotations
 
+import json
 import logging
 from collections.abc import Sequence
 from pathlib import Path
@@ -20,10 +24,30 @@ import torch
 from maskrg.data import DepthCocoDataset, Preprocessing
 from maskrg.inference import Prediction, timed_predict
 from maskrg.matching import scene_object_count
-from maskrg.scorer import segmentation_score
+from maskrg.scorer import FALSE_NEGATIVE_PENALTY, segmentation_score
 
 LAYOUT_SPLIT = "test"  # the layouts stage writes every layout into its test split
+# Written by the layouts stage (datagen/layouts_stage.py): scene index -> heap and its size.
+HEAPS_FILE = "layout_heaps.json"
 SHARE_THRESHOLDS = (0.85, 0.90)
+
+
+def heap_of_layouts(dataset: DepthCocoDataset) -> list[tuple[int, int]]:
+    """(heap, objects in the heap) per image; without a heaps file every image is a heap."""
+    path = Path(dataset.root) / HEAPS_FILE
+    if not path.is_file():
+        return [
+            (
+                index,
+                scene_object_count(dataset.root, image) or len(dataset.annotations[image["id"]]),
+            )
+            for index, image in enumerate(dataset.images)
+        ]
+    by_scene = {e["scene_index"]: e for e in json.loads(path.read_text("utf-8"))["layouts"]}
+    return [
+        (by_scene[im["scene_index"]]["heap"], by_scene[im["scene_index"]]["heap_objects"])
+        for im in dataset.images
+    ]
 
 
 def label_image(masks: np.ndarray) -> np.ndarray:
@@ -45,28 +69,41 @@ def ceiling_of_predictions(
 ) -> dict[str, Any]:
     """The ceiling section from one prediction per layout (made at a confidence below every
     condition's threshold: segmentation_score applies each threshold itself)."""
+    heap_of = heap_of_layouts(dataset)
     layouts = []
     for index, pred in enumerate(predictions):
         image = dataset.images[index]
         anns = dataset.annotations[image["id"]]
-        n_objects = scene_object_count(dataset.root, image) or len(anns)
-        layouts.append((label_image(dataset.masks(index)), n_objects, anns, pred))
+        n_here = scene_object_count(dataset.root, image) or len(anns)
+        layouts.append((label_image(dataset.masks(index)), n_here, anns, pred))
+    heap_sizes = dict(heap_of)
     section: dict[str, Any] = {
+        "heaps": len(heap_sizes),
         "layouts": len(layouts),
-        "objects": int(sum(n for _, n, _, _ in layouts)),
+        "objects": int(sum(heap_sizes.values())),
         "conditions": [],
     }
     for threshold, success in conditions:
-        scores, missed, seen = [], {}, {}
-        for labels, n_objects, anns, pred in layouts:
-            s = segmentation_score(pred, labels, n_objects, threshold, threshold)
-            scores.append(s.score)
+        iou_sum = dict.fromkeys(heap_sizes, 0.0)
+        found_in_heap = dict.fromkeys(heap_sizes, 0)
+        missed: dict[str, int] = {}
+        seen: dict[str, int] = {}
+        for (heap, _), (labels, n_here, anns, pred) in zip(heap_of, layouts, strict=True):
+            s = segmentation_score(pred, labels, n_here, threshold, threshold)
+            iou_sum[heap] += float(sum(s.ious))
+            found_in_heap[heap] += s.n_true
             found = {gt for gt, _ in s.matches}
             for k, ann in enumerate(anns):  # label k + 1 is annotation k
                 name = ann.get("object_name", "object")
                 seen[name] = seen.get(name, 0) + 1
                 missed[name] = missed.get(name, 0) + int(k + 1 not in found)
-        m = np.asarray(scores)
+        # Eq. 1 per heap: an object out of view or missed in its layout is a false negative.
+        m = np.array(
+            [
+                iou_sum[h] / n - FALSE_NEGATIVE_PENALTY * (n - found_in_heap[h])
+                for h, n in heap_sizes.items()
+            ]
+        )
         section["conditions"].append(
             {
                 "name": condition_name(threshold, success),
@@ -107,10 +144,10 @@ def measure_ceiling(
     section["dataset"] = {"path": str(Path(layouts_dir).resolve()), "name": dataset.name}
     for c in section["conditions"]:
         log.info(
-            "M ceiling (%s): mean %.3f, %.0f%% of %d layouts above the success threshold",
+            "M ceiling (%s): mean %.3f, %.0f%% of %d heaps above the success threshold",
             c["name"],
             c["mean_M"],
             100 * c["share_above_success"],
-            section["layouts"],
+            section["heaps"],
         )
     return section

@@ -141,9 +141,9 @@ def _ceiling_lines(c: dict | None) -> list[str]:
     if c is None:
         return ["Not measured: no layouts were given (the `layouts` stage makes them)."]
     lines = [
-        f"Eq. 1's M on {c['layouts']} singulated layouts ({c['objects']} objects lying apart on "
-        "the table): the best score a pushing policy can reach with this scorer. A success "
-        "threshold above it cannot be won by pushing.",
+        f"Eq. 1's M of {c['heaps']} heaps whose {c['objects']} objects lie apart on the table "
+        f"({c['layouts']} singulated layouts): the best score a pushing policy can reach with "
+        "this scorer. A success threshold above it cannot be won by pushing.",
         "",
         *_table(
             ["condition", "mean M", "min M", "> 0.85", "> 0.90", "> success", "most missed types"],

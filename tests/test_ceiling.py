@@ -3,6 +3,9 @@ types the scorer misses; and its section of the eval-maskrg report."""
 
 from __future__ import annotations
 
+import json
+import shutil
+
 import numpy as np
 import pytest
 
@@ -70,6 +73,30 @@ def test_a_type_the_scorer_misses_is_named_and_lowers_m(layouts):
     assert condition["mean_M"] == pytest.approx(np.mean(_expected_m(layouts, missing)), abs=1e-4)
     worst_type, worst = next(iter(condition["missed_by_type"].items()))
     assert worst_type == missing and worst["missed"] == worst["objects"] == names.count(missing)
+
+
+def test_a_heaps_layouts_are_scored_together(layouts, tmp_path):
+    # Images 0 and 1 show one heap: its M is Eq. 1 over both (IoU sums and misses added up).
+    root = tmp_path / "layouts"
+    shutil.copytree(layouts.root, root)
+    sizes = [scene_object_count(root, im) for im in layouts.images]
+    heap_of = [0, 0, *range(1, len(sizes) - 1)]
+    heap_size = [sizes[0] + sizes[1], *sizes[2:]]
+    entries = [
+        {"scene_index": im["scene_index"], "heap": h, "part": 0, "heap_objects": heap_size[h]}
+        for im, h in zip(layouts.images, heap_of, strict=True)
+    ]
+    doc = {"heaps": len(heap_size), "layouts": entries}
+    (root / "layout_heaps.json").write_text(json.dumps(doc))
+    grouped = DepthCocoDataset(root, "test", PREP)
+    preds = _ground_truth_predictions(grouped, 0.99)
+    section = ceiling_of_predictions(grouped, preds, CONDITIONS)
+    assert section["heaps"] == len(layouts) - 1 and section["layouts"] == len(layouts)
+    visible = [len(grouped.annotations[im["id"]]) for im in grouped.images]
+    n0 = sizes[0] + sizes[1]
+    per_heap = [(visible[0] + visible[1]) / n0 - 0.02 * (n0 - visible[0] - visible[1])]
+    per_heap += [v / n - 0.02 * (n - v) for v, n in zip(visible[2:], sizes[2:], strict=True)]
+    assert section["conditions"][0]["mean_M"] == pytest.approx(np.mean(per_heap), abs=1e-4)
 
 
 def test_detections_below_a_conditions_threshold_do_not_count(layouts):

@@ -38,8 +38,28 @@ def test_too_many_objects_for_the_grid_is_a_clear_error():
 def layout_worker(blocks_assets):
     worker = LayoutWorker(blocks_assets, tiny_datagen_config(image_size=128), seed=0)
     worker.layouts = LayoutsConfig(count=3)
+    worker.plan(seed=0, heaps=3)
     yield worker
     worker.close()
+
+
+def test_a_heap_too_large_for_one_layout_is_dealt_over_several(blocks_assets):
+    # 20 blocks per heap, with gaps wide enough that a layout holds 9 at most.
+    cfg = tiny_datagen_config(min_objects=20, max_objects=20)
+    worker = LayoutWorker(blocks_assets, cfg, seed=0)
+    try:
+        worker.layouts = LayoutsConfig(count=2, gap_m=0.1)
+        cap = worker.capacity()
+        planned = worker.plan(seed=0, heaps=2)
+        assert 0 < cap < 20 and len(planned) == 2 * -(-20 // cap)
+        for heap in (0, 1):
+            parts = [p for p in planned if p.heap == heap]
+            together = [i for p in parts for i in p.instances]
+            assert sorted(together) == sorted(set(together)) and len(together) == 20
+            assert all(len(p.instances) <= cap and p.heap_objects == 20 for p in parts)
+        assert worker.plan(seed=0, heaps=2) == planned  # from the seed alone
+    finally:
+        worker.close()
 
 
 def test_a_layout_rests_apart_in_view_and_every_object_is_seen_whole(layout_worker):
@@ -76,7 +96,9 @@ def test_the_layouts_stage_writes_a_valid_dataset_with_every_layout_in_test(tmp_
     dataset = plan[-1].run_dir / writer.DATASET_DIR
     report = writer.validate_dataset(dataset)
     assert report.ok, report.summary()
-    assert report.counts["test"]["images"] == 3
+    heaps = json.loads((dataset / "layout_heaps.json").read_text())
+    assert heaps["heaps"] == 3 and {e["heap"] for e in heaps["layouts"]} == {0, 1, 2}
+    assert report.counts["test"]["images"] == len(heaps["layouts"]) >= 3
     assert report.counts["train"]["images"] == report.counts["val"]["images"] == 0
     meta = json.loads((dataset / "dataset.json").read_text())
     assert meta["layouts"]["count"] == 3 and meta["config"]["split_fractions"] == [0.0, 0.0, 1.0]
