@@ -48,7 +48,7 @@ def _training(train_dir: Path) -> dict:
     return {
         "iterations": records[-1]["iteration"] if records else 0,
         "images_per_s_median": sorted(rates)[len(rates) // 2] if rates else None,
-        "wall_s": lock.get("elapsed_s") or lock.get("duration_s"),
+        "wall_s": lock.get("duration_s"),
         "fingerprint": lock["fingerprint"],
     }
 

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 from typing import Literal
 
 from common.config_fields import documented
-from maskrg.config import CONDITIONS  # noqa: F401  (the paper's conditions; pushdqn's users read them here)
+from maskrg.config import CONDITIONS  # the paper's conditions (the scorer owns them)
 
 
 @dataclass(frozen=True)
