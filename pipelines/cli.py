@@ -15,7 +15,7 @@ from pathlib import Path
 
 from common.gl_and_torch import import_triton_before_gl
 from pipelines import config as config_mod
-from pipelines import runner
+from pipelines import runner, staleness
 from pipelines.errors import PipelineError
 from pipelines.stages import STAGES, frozen_objects_config
 
@@ -67,7 +67,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 def _cmd_status(args: argparse.Namespace) -> int:
     rows = runner.status(STAGES, _load(args))
-    stale = {r.name: runner.stale_reasons(r) for r in rows}
+    stale = {r.name: staleness.stale_reasons(r) for r in rows}
     if args.json:
         out = [
             {

@@ -83,6 +83,11 @@ class Stage:
     config_upstream: Callable[[Any], Mapping[str, tuple[str, Any]]] | None = None
     # Extra content the fingerprint covers (e.g. hashes of a user's imported meshes).
     inputs: Callable[[Any], Mapping[str, Any]] | None = None
+    # "module:function(run_dir, lock, upstream_dirs, replace)" writing a document that describes
+    # a complete run from its files (the dataset card). Not fingerprinted: a better card never
+    # reruns a stage. Called when a run completes, and for a complete run (replace=False: the
+    # function keeps a card it already wrote).
+    card: str = ""
 
     def __post_init__(self) -> None:
         if not self.entry:
@@ -144,7 +149,7 @@ class PlannedStage:
         return self.stage.name
 
 
-def _config_section(config: Any, keys: Iterable[str], skip: Iterable[str] = ()) -> dict[str, Any]:
+def config_section(config: Any, keys: Iterable[str], skip: Iterable[str] = ()) -> dict[str, Any]:
     section = {key: to_plain(getattr(config, key)) for key in keys}
     for dotted in skip:
         top, _, name = dotted.partition(".")
@@ -183,7 +188,7 @@ def plan_stage(registry: StageRegistry, config: Any, name: str) -> list[PlannedS
         code_versions = stage.code()
         inputs = dict(stage.inputs(cfg)) if stage.inputs else {}
         packages = cache.package_versions(stage.packages)
-        section = _config_section(cfg, stage.config_keys, stage.unfingerprinted)
+        section = config_section(cfg, stage.config_keys, stage.unfingerprinted)
         fp = cache.fingerprint(stage.name, section, upstream, code_versions, inputs, packages)
         key = (stage.name, fp)
         if key in seen:
@@ -220,73 +225,6 @@ def describe(planned: PlannedStage) -> str:
     return text
 
 
-def _flatten(tree: dict[str, Any], prefix: str = "") -> dict[str, Any]:
-    """{"datagen": {"scenes": 20}} -> {"datagen.scenes": 20}"""
-    flat: dict[str, Any] = {}
-    for key, value in tree.items():
-        name = f"{prefix}{key}"
-        flat.update(_flatten(value, f"{name}.") if isinstance(value, dict) else {name: value})
-    return flat
-
-
-def _latest_complete_lock(planned: PlannedStage) -> tuple[Path, dict] | None:
-    """The most recently finished complete run of the same stage in another folder."""
-    found = []
-    for lock_path in planned.run_dir.parent.glob("*/lock.json"):
-        if lock_path.parent == planned.run_dir:
-            continue
-        lock = cache.read_json(lock_path)
-        if lock and lock.get("status") == "complete" and lock.get("stage") == planned.name:
-            found.append((str(lock.get("ended_at", "")), lock_path.parent, lock))
-    if not found:
-        return None
-    _, run_dir, lock = max(found, key=lambda item: item[0])
-    return run_dir, lock
-
-
-def stale_reasons(planned: PlannedStage) -> tuple[Path, list[str]] | None:
-    """Why a stage that is not complete cannot reuse its latest complete run: that run's folder
-    and what differs between it and the plan (package versions, config keys, upstream runs, code,
-    inputs). None when the stage is complete or has no complete run to compare with."""
-    if planned.state == "complete":
-        return None
-    previous = _latest_complete_lock(planned)
-    if previous is None:
-        return None
-    run_dir, lock = previous
-    reasons = []
-    old_packages = lock.get("packages")
-    if old_packages is None:
-        if planned.packages:
-            reasons.append("package versions not recorded (made by an older toolkit)")
-    else:
-        for name in sorted(set(old_packages) | set(planned.packages)):
-            old, new = old_packages.get(name, "-"), planned.packages.get(name, "-")
-            if old != new:
-                reasons.append(f"{name} {old} -> {new}")
-    skip = set(planned.stage.unfingerprinted)
-    old_config = _flatten(lock.get("config", {}))
-    new_config = _flatten(_config_section(planned.config, planned.stage.config_keys))
-    for key in sorted(set(old_config) | set(new_config)):
-        if key not in skip and old_config.get(key) != new_config.get(key):
-            reasons.append(f"{key} {old_config.get(key)!r} -> {new_config.get(key)!r}")
-    for up, fp in planned.upstream.items():
-        if lock.get("upstream", {}).get(up) != fp:
-            reasons.append(f"upstream {up} is another run")
-    old_code = lock.get("code_version", {})
-    changed = sorted(
-        m for m in set(old_code) | set(planned.code) if old_code.get(m) != planned.code.get(m)
-    )
-    if changed:
-        reasons.append(f"code changed: {', '.join(changed)}")
-    old_inputs = lock.get("inputs")
-    if old_inputs is not None:
-        for key in sorted(set(old_inputs) | set(planned.inputs)):
-            if old_inputs.get(key) != planned.inputs.get(key):
-                reasons.append(f"input {key} changed")
-    return run_dir, reasons
-
-
 def _now() -> str:
     return datetime.now(UTC).isoformat(timespec="seconds")
 
@@ -295,7 +233,7 @@ def _write_lock(planned: PlannedStage, **fields: Any) -> dict:
     lock = {
         "stage": planned.name,
         "fingerprint": planned.fingerprint,
-        "config": _config_section(planned.config, planned.stage.config_keys),
+        "config": config_section(planned.config, planned.stage.config_keys),
         "upstream": planned.upstream,
         "code_version": planned.code,
         "packages": planned.packages,
@@ -399,9 +337,12 @@ def run_stage(
     for planned in plan:
         is_target = planned.name == name
         rerun = is_target and force
+        upstream_dirs = {up: done_dirs[fp] for up, fp in planned.upstream.items()}
         if planned.state == "complete" and not rerun:
             echo(f"skip {planned.name}: complete with the same fingerprint ({planned.run_dir})")
             done_dirs[planned.fingerprint] = planned.run_dir
+            if not dry_run:
+                _write_card(planned, upstream_dirs, replace=False)
             continue
         verb = {"missing": "run", "complete": "rerun (--force)"}.get(planned.state, "resume")
         if rerun and planned.state != "complete":
@@ -411,10 +352,19 @@ def run_stage(
             done_dirs[planned.fingerprint] = planned.run_dir
             continue
         echo(f"{verb} {planned.name} -> {planned.run_dir}")
-        upstream_dirs = {up: done_dirs[fp] for up, fp in planned.upstream.items()}
         _execute(planned, upstream_dirs, force=rerun)
+        _write_card(planned, upstream_dirs, replace=True)
         done_dirs[planned.fingerprint] = planned.run_dir
     return plan
+
+
+def _write_card(planned: PlannedStage, upstream_dirs: dict[str, Path], replace: bool) -> None:
+    if planned.stage.card:
+        module, _, func = planned.stage.card.partition(":")
+        lock = cache.read_json(planned.run_dir / "lock.json") or {}
+        getattr(importlib.import_module(module), func)(
+            planned.run_dir, lock, upstream_dirs, replace
+        )
 
 
 def status(registry: StageRegistry, config: Any) -> list[PlannedStage]:
@@ -443,6 +393,5 @@ __all__ = [
     "plan_stage",
     "replace_section",
     "run_stage",
-    "stale_reasons",
     "status",
 ]

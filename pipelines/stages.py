@@ -95,6 +95,7 @@ STAGES = StageRegistry(
             packages=SIMULATION_PACKAGES,
             entry="datagen.stage:run_datagen",
             upstream_config=_objects_of_datagen,
+            card="datagen.card:write_card",
         ),
         Stage(
             name="layouts",

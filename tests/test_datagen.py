@@ -175,9 +175,13 @@ def _run_dir(cfg) -> Path:
 
 
 def _dataset_files(run_dir: Path) -> dict[str, bytes]:
+    """Every data file of the dataset; the card (README.md) describes the run, with its times,
+    and is not data."""
     root = run_dir / writer.DATASET_DIR
     return {
-        str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()
+        str(p.relative_to(root)): p.read_bytes()
+        for p in sorted(root.rglob("*"))
+        if p.is_file() and p.name != "README.md"
     }
 
 
@@ -277,6 +281,7 @@ def test_killed_run_resumes_byte_identical(tmp_path):
     resumed = _run_dir(cfg)
     lock = json.loads((resumed / "lock.json").read_text())
     assert lock["status"] == "complete" and lock["attempts"] == 2
+    assert "resumed 1 time(s)" in (resumed / writer.DATASET_DIR / "README.md").read_text()
     uninterrupted, _ = _config(tmp_path / "whole", scenes=10)
     assert _dataset_files(resumed) == _dataset_files(_run_dir(uninterrupted))
 

@@ -17,7 +17,7 @@ import counting_stage
 import pytest
 
 from common.files import file_sha256
-from pipelines import cache, code, runner
+from pipelines import cache, code, runner, staleness
 from pipelines.config import Config, load_config
 from pipelines.errors import StageError
 from pipelines.runner import Stage, StageRegistry, plan_stage, run_stage
@@ -167,17 +167,17 @@ def test_the_lock_records_package_versions_and_status_says_why_a_run_is_stale(
     lock = read_lock(first.run_dir)
     numpy_version = importlib.metadata.version("numpy")
     assert lock["packages"] == {"numpy": numpy_version, "no-such-dist": "not installed"}
-    assert runner.stale_reasons(plan_stage(registry, cfg, "count")[0]) is None
+    assert staleness.stale_reasons(plan_stage(registry, cfg, "count")[0]) is None
 
     with_versions(monkeypatch, numpy="99.0.0")
     planned = plan_stage(registry, cfg, "count")[0]
     assert planned.state == "missing" and planned.run_dir != first.run_dir
-    latest, reasons = runner.stale_reasons(planned)
+    latest, reasons = staleness.stale_reasons(planned)
     assert latest == first.run_dir
     assert reasons == [f"numpy {numpy_version} -> 99.0.0"]
     # A config change is named the same way, with the key.
     other = plan_stage(registry, dataclasses.replace(cfg, seed=5), "count")[0]
-    assert runner.stale_reasons(other)[1] == [f"numpy {numpy_version} -> 99.0.0", "seed 0 -> 5"]
+    assert staleness.stale_reasons(other)[1] == [f"numpy {numpy_version} -> 99.0.0", "seed 0 -> 5"]
 
 
 def test_status_names_the_upgrade_that_made_a_run_stale(tmp_path, monkeypatch, capsys):
