@@ -90,12 +90,17 @@ def _prepare(out: Path) -> None:
         (out / writer.DATASET_DIR / sub).mkdir(parents=True, exist_ok=True)
 
 
-def bench_one_worker(objects_dir: Path, cfg, shards, out: Path) -> dict:
+def bench_one_worker(
+    objects_dir: Path, cfg, shards, out: Path, model_opt: dict | None = None
+) -> dict:
     """Make every shard's scenes in this process; rest is measured after each scene (outside
-    the timed phases)."""
+    the timed phases). `model_opt` sets MuJoCo options that have no datagen key (e.g.
+    noslip_iterations) on the compiled model, to measure them before they become settings."""
     _prepare(out)
     t0 = time.perf_counter()
     worker = HeapWorker.from_objects_run(objects_dir, cfg, seed=0)
+    for key, value in (model_opt or {}).items():
+        setattr(worker.scene.model.opt, key, value)
     setup = time.perf_counter() - t0
     moves, turns, stats, wall = [], [], [], 0.0
     for shard in shards:
@@ -164,7 +169,18 @@ def main() -> None:
         "--preset", default="paper", help="preset whose objects/datagen settings are used"
     )
     parser.add_argument("--out", type=Path, default=None, help="also write the JSON here")
+    parser.add_argument(
+        "--model-opt",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="also measure today's defaults with this MuJoCo option set (e.g. noslip_iterations=10)",
+    )
     args = parser.parse_args()
+    opt_name = "today+" + ",".join(args.model_opt)
+    model_opt = {
+        k: float(v) if "." in v else int(v) for k, v in (o.split("=", 1) for o in args.model_opt)
+    }
 
     cfg = config_mod.load_config(args.preset, overrides=[f"datagen.objects={args.set}"])
     plan = runner.run_stage(STAGES, cfg, "objects", echo=lambda _: None)
@@ -177,6 +193,10 @@ def main() -> None:
             name: bench_one_worker(objects_dir, replace(dcfg, **changes), shards, Path(tmp) / name)
             for name, changes in PHYSICS.items()
         }
+        if model_opt:
+            one[opt_name] = bench_one_worker(
+                objects_dir, dcfg, shards, Path(tmp) / "opt", model_opt
+            )
         two = bench_two_workers(objects_dir, dcfg, shards, Path(tmp) / "two")
     before, today = one["before"], one["today"]
     report = {
@@ -188,7 +208,8 @@ def main() -> None:
         "image_size": args.image_size,
         "objects_per_scene": [dcfg.min_objects, dcfg.max_objects],
         "scenes": args.scenes,
-        "physics_settings": {name: changes or "defaults" for name, changes in PHYSICS.items()},
+        "physics_settings": {name: changes or "defaults" for name, changes in PHYSICS.items()}
+        | ({opt_name: {"model.opt": model_opt}} if model_opt else {}),
         "one_worker": one,
         "physics_speedup_today_vs_before": round(
             before["per_scene_s"]["physics"] / today["per_scene_s"]["physics"], 3
