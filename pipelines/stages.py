@@ -60,6 +60,35 @@ def frozen_objects_config(config: Any, object_set: str) -> Any:
     return replace_section(config, "objects", set=name, objects_root=str(objects_dir))
 
 
+def _scorer_run(config: Any) -> dict[str, tuple[str, Any]]:
+    # Push-DQN scores with the train-maskrg run of its config, unless it names a checkpoint.
+    return {} if config.pushdqn.scorer_checkpoint else {"train-maskrg": ("train-maskrg", config)}
+
+
+def _scorer_inputs(config: Any) -> dict[str, Any]:
+    from common.files import file_sha256
+    from pipelines.errors import StageError
+
+    named = config.pushdqn.scorer_checkpoint
+    if not named:
+        return {}
+    if not Path(named).is_file():
+        raise StageError(
+            f"pushdqn.scorer_checkpoint: no file at {named}; point it at a Mask-RG checkpoint "
+            "(a train-maskrg run's checkpoints/best.pt) or leave it empty to use the scorer this "
+            "config trains"
+        )
+    return {"scorer_checkpoint_sha256": file_sha256(Path(named))}
+
+
+def _eval_pushdqn_upstream(config: Any) -> dict[str, tuple[str, Any]]:
+    return _heap_object_runs(config) | _scorer_run(config)
+
+
+def _eval_pushdqn_inputs(config: Any) -> dict[str, Any]:
+    return _heap_inputs(config) | _scorer_inputs(config)
+
+
 def _heap_object_runs(config: Any) -> dict[str, tuple[str, Any]]:
     """One `objects` run per object set the benchmark heaps are made of, from its frozen meshes.
     A set whose heaps or frozen meshes are missing plans none: the run says how to make them."""
@@ -135,7 +164,7 @@ STAGES = StageRegistry(
         Stage(
             name="train-pushdqn",
             description="train the pushing Deep Q-Network with the Mask-RG reward",
-            upstream=("train-maskrg", "objects"),
+            upstream=("objects",),  # and train-maskrg, unless pushdqn.scorer_checkpoint is set
             config_keys=("seed", "datagen", "pushdqn"),
             unfingerprinted=(
                 "pushdqn.threads",
@@ -146,11 +175,13 @@ STAGES = StageRegistry(
             packages=PUSHING_PACKAGES,
             entry="pushdqn.stage:run_train",
             upstream_config=_objects_of_pushdqn,
+            config_upstream=_scorer_run,
+            inputs=_scorer_inputs,
         ),
         Stage(
             name="eval-pushdqn",
             description="the Table I benchmark: Push-DQN against the heuristic and random pushes",
-            upstream=("train-pushdqn", "train-maskrg"),
+            upstream=("train-pushdqn",),  # and the scorer's run, as train-pushdqn has it
             config_keys=("seed", "datagen", "pushdqn_eval"),
             unfingerprinted=(
                 "pushdqn_eval.workers",
@@ -159,8 +190,8 @@ STAGES = StageRegistry(
             ),
             packages=PUSHING_PACKAGES,
             entry="pushdqn.eval_stage:run_eval",
-            config_upstream=_heap_object_runs,
-            inputs=_heap_inputs,
+            config_upstream=_eval_pushdqn_upstream,
+            inputs=_eval_pushdqn_inputs,
         ),
     ]
 )

@@ -54,6 +54,11 @@ class PushDQNConfig:
     scorer_proposals: int = documented(
         300, "RPN proposals the scorer keeps (fewer: faster, see README)"
     )
+    scorer_checkpoint: str = documented(
+        "",
+        "a Mask-RG checkpoint (.pt) to score with instead of this config's train-maskrg run (one "
+        "trained elsewhere, or kept from before a toolkit upgrade); its sha256 is fingerprinted",
+    )
     checkpoint_every: int = documented(100, "iterations between checkpoints (resume starts there)")
     plot_every: int = documented(50, "iterations between updates of the failure-rate plot")
     threads: int = documented(0, "torch threads (0: one per CPU core)")

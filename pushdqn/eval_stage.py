@@ -18,11 +18,12 @@ def run_eval(ctx) -> None:
     """`eval-pushdqn`: every policy on every cell, with the upstream Mask-RG as the scorer and the
     upstream Q-network as `dqn`; resumes with the episodes already on disk."""
     from pushdqn.benchmark import run_benchmark
+    from pushdqn.scoring import scorer_checkpoint
 
     summary = run_benchmark(
         ctx.config,
         heap_objects_dirs(ctx.config.pushdqn_eval, ctx.upstream),
-        Path(ctx.upstream["train-maskrg"]) / "checkpoints" / "best.pt",
+        scorer_checkpoint(ctx.config.pushdqn, ctx.upstream),
         Path(ctx.upstream["train-pushdqn"]) / "checkpoints" / "last.pt",
         ctx.run_dir,
         ctx.log,

@@ -54,6 +54,14 @@ def make_scored_env(assets: list[Any], datagen_cfg: Any, spec: ScoredEnvSpec) ->
     return PushEnv(assets, dataclasses.replace(datagen_cfg, image_size=camera_px), scorer, env_cfg)
 
 
+def scorer_checkpoint(cfg: Any, upstream: dict[str, Path]) -> Path:
+    """The Mask-RG a [pushdqn] config scores with: its `scorer_checkpoint` when set, else the
+    best checkpoint of the stage's upstream train-maskrg run."""
+    if cfg.scorer_checkpoint:
+        return Path(cfg.scorer_checkpoint)
+    return Path(upstream["train-maskrg"]) / "checkpoints" / "best.pt"
+
+
 def training_env_spec(cfg: Any, scorer_checkpoint: Path) -> ScoredEnvSpec:
     """The scored environment of a [pushdqn] config: heaps, pushes, proposals, device and camera
     from the keys of the same name; confidence and IoU at the condition's mask threshold (the

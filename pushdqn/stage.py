@@ -16,9 +16,10 @@ def make_env(config, objects_dir: Path, checkpoint: Path):
 
 def run_train(ctx) -> None:
     """`train-pushdqn`: train the Q-network with the frozen scorer; resumes at the last checkpoint."""
+    from pushdqn.scoring import scorer_checkpoint
     from pushdqn.train import train
 
-    checkpoint = Path(ctx.upstream["train-maskrg"]) / "checkpoints" / "best.pt"
+    checkpoint = scorer_checkpoint(ctx.config.pushdqn, ctx.upstream)
     env = make_env(ctx.config, Path(ctx.upstream["objects"]), checkpoint)
     try:
         result = train(
