@@ -93,7 +93,8 @@ def run_session(preset: str, sets: list[str], log_path: Path, sample_s: float) -
                     )
                 )
                 time.sleep(sample_s)
-        except KeyboardInterrupt:  # Ctrl-C reached the command too: it stops, the session counts
+        except KeyboardInterrupt:  # Ctrl-C or kill: the command stops too, the session counts
+            proc.send_signal(signal.SIGINT)  # the stage marks its run interrupted
             proc.wait()
     children = sorted(
         ({"role": roles[k], "peak_rss_mib": round(v, 1)} for k, v in peaks.items() if k in roles),

@@ -63,7 +63,7 @@ def run_pushes(env, policy, episodes: int, pushes: int, seed: int) -> list[dict]
     return rows
 
 
-def summarise(rows: list[dict]) -> dict:
+def summarise(rows: list[dict], reward_scale: float) -> dict:
     moved = [r for r in rows if r["changed"]]
     d_m = np.array([r["m_after"] - r["m_before"] for r in moved])
     rewards = np.array([r["reward"] for r in rows])
@@ -75,7 +75,7 @@ def summarise(rows: list[dict]) -> dict:
         "reward_std": round(float(rewards.std()), 4),
     }
     if len(d_m):
-        dm_rewards = np.array([push_reward(0.0, d, True) for d in d_m])
+        dm_rewards = np.array([push_reward(0.0, d, True, reward_scale) for d in d_m])
         summary |= {
             "changed_dm_quantiles": {
                 f"p{q}": round(float(np.quantile(d_m, q / 100)), 4) for q in (5, 25, 50, 75, 95)
@@ -122,7 +122,7 @@ def main() -> None:
             for name in args.policy:
                 t0 = time.perf_counter()
                 rows = run_pushes(env, POLICIES[name], args.episodes, args.pushes, cfg.seed)
-                per_policy[name] = summarise(rows) | {
+                per_policy[name] = summarise(rows, cfg.pushdqn.reward_scale) | {
                     "wall_s": round(time.perf_counter() - t0, 1),
                     "pushes_log": rows,
                 }

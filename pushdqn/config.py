@@ -35,6 +35,12 @@ class PushDQNConfig:
     momentum: float = documented(0.9, "SGD momentum")
     weight_decay: float = documented(2e-5, "weight decay (VPG's)")
     gamma: float = documented(0.5, "discount of Eq. 3")
+    reward_scale: float = documented(10.0, "Eq. 2's scale: r = sign(dM) (reward_scale dM)^2")
+    no_change_reward: float = documented(-0.5, "Eq. 2's reward of a push that changed nothing")
+    change_pixels: int = documented(
+        300, "a push changed the scene when more heightmap cells than this moved ..."
+    )
+    change_threshold_m: float = documented(0.01, "... by more than this")
     epsilon_start: float = documented(0.5, "exploration at iteration 0")
     epsilon_end: float = documented(0.1, "exploration floor")
     epsilon_decay: float = documented(0.9998, "epsilon = max(end, start * decay^iteration) (VPG's)")
@@ -75,6 +81,13 @@ class PushDQNConfig:
             raise ValueError("need 0 <= epsilon_end <= epsilon_start <= 1")
         if not 0 <= self.gamma < 1:
             raise ValueError(f"gamma must be in [0, 1), got {self.gamma}")
+        if not self.reward_scale > 0 or self.no_change_reward > 0:
+            raise ValueError(
+                f"need reward_scale > 0 and no_change_reward <= 0, got {self.reward_scale} and "
+                f"{self.no_change_reward}"
+            )
+        if self.change_pixels < 0 or not self.change_threshold_m > 0:
+            raise ValueError("need change_pixels >= 0 and change_threshold_m > 0")
 
     @property
     def mask_threshold(self) -> float:

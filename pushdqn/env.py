@@ -41,7 +41,7 @@ from pushdqn.pusher import (
     add_pusher,
     pusher_mocap,
 )
-from pushdqn.reward import push_reward
+from pushdqn.reward import NO_CHANGE_REWARD, REWARD_SCALE, push_reward
 from pushdqn.scene_score import SceneScore, ScoreFn
 
 TEXTURELESS_RGBA = (0.7, 0.7, 0.7, 1.0)  # every object the same colour, as in the paper
@@ -62,6 +62,8 @@ class EnvConfig:
     min_tip_height_m: float = 0.005  # ... and never closer to the table than this
     change_threshold_m: float = 0.01  # a heightmap cell "changed" when it moved more than this
     change_pixels: int = 300  # a push changed the scene when more cells than this changed
+    reward_scale: float = REWARD_SCALE  # Eq. 2: r = sign(dM) (reward_scale dM)^2 ...
+    no_change_reward: float = NO_CHANGE_REWARD  # ... or this when the push changed nothing
     resolution_m: float = 0.002
     colour_by_type: bool = False  # flat colour per object type instead of textureless grey
 
@@ -140,7 +142,13 @@ class PushEnv(gym.Env):
         self.pushes += 1
         changed = changed_pixels(before_height, obs["height_m"], self.cfg.change_threshold_m)
         is_change = changed > self.cfg.change_pixels
-        reward = push_reward(before_score, float(self._score.score), is_change)
+        reward = push_reward(
+            before_score,
+            float(self._score.score),
+            is_change,
+            self.cfg.reward_scale,
+            self.cfg.no_change_reward,
+        )
         terminated = bool(self._score.score > self.cfg.success_threshold)
         truncated = not terminated and self.pushes >= self.cfg.max_pushes
         info.update(

@@ -28,9 +28,13 @@ def _push_stats(rows: list[dict]) -> dict:
         return {"pushes": 0, "no_change_rate": None, "mean_reward": None, "mean_delta_m": None}
     rewards = np.array([r["reward"] for r in rows], float)
     delta = np.array([r["score_after"] - r["score_before"] for r in rows], float)
+    # Logs before the "change" field: a push that changed nothing earned Eq. 2's -0.5.
+    unchanged = [
+        not r["change"] if "change" in r else r["reward"] == NO_CHANGE_REWARD for r in rows
+    ]
     return {
         "pushes": len(rows),
-        "no_change_rate": float(np.mean(rewards == NO_CHANGE_REWARD)),
+        "no_change_rate": float(np.mean(unchanged)),
         "mean_reward": float(rewards.mean()),
         "mean_delta_m": float(delta.mean()),
     }

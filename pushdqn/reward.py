@@ -17,11 +17,18 @@ REWARD_SCALE = 10.0
 GAMMA = 0.5  # the paper's discount
 
 
-def push_reward(score_before: float, score_after: float, changed: bool) -> float:
+def push_reward(
+    score_before: float,
+    score_after: float,
+    changed: bool,
+    scale: float = REWARD_SCALE,
+    no_change: float = NO_CHANGE_REWARD,
+) -> float:
+    """Eq. 2; `scale` and `no_change` are its constants (10 and -0.5 in the paper)."""
     if not changed:
-        return NO_CHANGE_REWARD
+        return no_change
     delta = score_after - score_before
-    return math.copysign((REWARD_SCALE * delta) ** 2, delta) if delta else 0.0
+    return math.copysign((scale * delta) ** 2, delta) if delta else 0.0
 
 
 def q_target(reward: float, next_q: float, terminal: bool, gamma: float = GAMMA) -> float:

@@ -27,6 +27,11 @@ class ScoredEnvSpec:
     device: str = "auto"
     min_objects: int = EnvConfig.min_objects  # of a random heap (reset without a heap file)
     max_objects: int = EnvConfig.max_objects
+    # Eq. 2 and its change detection (the paper's values; Push-DQN's reward variants set them).
+    reward_scale: float = EnvConfig.reward_scale
+    no_change_reward: float = EnvConfig.no_change_reward
+    change_pixels: int = EnvConfig.change_pixels
+    change_threshold_m: float = EnvConfig.change_threshold_m
 
 
 def make_scored_env(assets: list[Any], datagen_cfg: Any, spec: ScoredEnvSpec) -> PushEnv:
@@ -45,13 +50,22 @@ def make_scored_env(assets: list[Any], datagen_cfg: Any, spec: ScoredEnvSpec) ->
         proposals=proposals,
     )
     camera_px = spec.camera_px or int(scorer.meta["native_size"])
-    env_cfg = EnvConfig(
+    datagen_cfg = dataclasses.replace(datagen_cfg, image_size=camera_px)
+    return PushEnv(assets, datagen_cfg, scorer, env_config(spec))
+
+
+def env_config(spec: ScoredEnvSpec) -> EnvConfig:
+    """The environment settings of a scored environment: heaps, episode and Eq. 2."""
+    return EnvConfig(
         min_objects=spec.min_objects,
         max_objects=spec.max_objects,
         max_pushes=spec.max_pushes,
         success_threshold=spec.success_threshold,
+        reward_scale=spec.reward_scale,
+        no_change_reward=spec.no_change_reward,
+        change_pixels=spec.change_pixels,
+        change_threshold_m=spec.change_threshold_m,
     )
-    return PushEnv(assets, dataclasses.replace(datagen_cfg, image_size=camera_px), scorer, env_cfg)
 
 
 def scorer_checkpoint(cfg: Any, upstream: dict[str, Path]) -> Path:

@@ -241,6 +241,7 @@ def train(
                 "loss": loss,
                 "action": push.as_array().tolist(),
                 "changed_pixels": info["changed_pixels"],
+                "change": bool(info["change"]),
                 "success": terminated,
             },
         )
