@@ -134,7 +134,10 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--dataset", required=True, type=Path, help="dataset folder")
     parser.add_argument(
-        "--backbones", nargs="+", default=["resnet18_fpn", "mobilenet_v3_fpn", "resnet50_fpn"]
+        "--backbones",
+        nargs="*",
+        default=["resnet18_fpn", "mobilenet_v3_fpn", "resnet50_fpn"],
+        help="untrained models to time (none: only --checkpoint and the loader)",
     )
     parser.add_argument("--sizes", nargs="+", type=int, default=[256, 512, 1024])
     parser.add_argument("--precisions", nargs="+", default=["fp32", "bf16"])
