@@ -1,14 +1,16 @@
 """Datagen speed and quality: scenes/hour, time per phase, worker scaling, penetration, rest.
 
     .venv/bin/python benchmarks/datagen.py [--scenes 40] [--image-size 1024] [--set parts]
-        [--preset paper] [--out benchmarks/results/datagen_2vcpu_1024.json]
+        [--preset paper] [--vary KEY=VALUE ...] [--model-opt KEY=VALUE ...]
+        [--out benchmarks/results/datagen_2vcpu_1024.json]
 
 Decomposes the object set through the `objects` stage (cached), then makes the same scenes
 (24-32 objects, seeds 0..N-1) with one worker in this process under each physics setting of
 PHYSICS (the generator before the physics-speed work, and today's defaults), then with a pool of
 two workers under today's defaults, and prints one JSON document: speeds compare only within it.
+`--vary` adds a row of today's defaults with one datagen key changed (one change at a time).
 For every heap it also measures rest: everything awake, one second more of simulation, the
-largest move and turn of any object. Nothing here is asserted: the figures go into the README.
+largest move and turn of any object, under the rest proof's solver and without noslip. Nothing here is asserted: the figures go into the README.
 """
 
 from __future__ import annotations
@@ -48,21 +50,31 @@ PHYSICS = {
 REST_CHECK_S = 1.0
 
 
-def _rest_motion(worker: HeapWorker) -> tuple[float, float]:
+def _rest_motion(worker: HeapWorker, noslip_iterations: int) -> tuple[float, float]:
     """Largest move (m) and turn (degrees) of any heap object in REST_CHECK_S of awake
-    simulation of the finished heap; the simulation state is put back afterwards."""
+    simulation of the finished heap with `noslip_iterations` noslip iterations per step; the
+    simulation state is put back afterwards."""
     import mujoco  # after datagen, which picks the GL backend MuJoCo reads at import
 
     model, data, scene = worker.scene.model, worker.data, worker.scene
     saved = worker.get_state()
     before = physics.heap_poses(scene, data, worker.active)
     try:
-        with sleep_suspended(model):
+        with sleep_suspended(model), physics.noslip(model, noslip_iterations):
             for _ in range(round(REST_CHECK_S / model.opt.timestep)):
                 mujoco.mj_step(model, data)
         return physics.largest_motion(before, physics.heap_poses(scene, data, worker.active))
     finally:
         worker.set_state(saved, worker.active)
+
+
+def _rest_figures(motions: list[tuple[float, float]]) -> dict:
+    moves, turns = zip(*motions, strict=True)
+    return {
+        "largest_move_mm": _quantiles(list(moves), 1000.0),
+        "largest_turn_deg": _quantiles(list(turns)),
+        "heaps_over_1mm_or_1deg": int(sum(m >= 1e-3 or t >= 1.0 for m, t in motions)),
+    }
 
 
 def _quantiles(values: list[float], scale: float = 1.0) -> dict:
@@ -102,15 +114,18 @@ def bench_one_worker(
     for key, value in (model_opt or {}).items():
         setattr(worker.scene.model.opt, key, value)
     setup = time.perf_counter() - t0
-    moves, turns, stats, wall = [], [], [], 0.0
+    # Rest is checked under the solver that proved it (the proof's noslip iterations) and
+    # under plain soft contacts (what the push environment simulates).
+    solvers = {"proof_solver": cfg.rest_noslip_iterations, "no_noslip": 0}
+    motions: dict[str, list] = {name: [] for name in solvers}
+    stats, wall = [], 0.0
     for shard in shards:
         for index in shard.scene_indices:
             t0 = time.perf_counter()
             record, frame = worker.make_scene(index)
             wall += time.perf_counter() - t0
-            move, turn = _rest_motion(worker)
-            moves.append(move)
-            turns.append(turn)
+            for name, iterations in solvers.items():
+                motions[name].append(_rest_motion(worker, iterations))
             names = {o["instance_id"]: o["name"] for o in record.objects}
             full = {o["instance_id"]: o["unoccluded_pixels"] for o in record.objects}
             annotations = coco.annotate_instances(frame.instance_ids, names, full)
@@ -125,7 +140,7 @@ def bench_one_worker(
             )
     worker.close()
     times = worker.times.as_dict()
-    n = len(moves)  # make_scene (not run_shard) ran: count the scenes here
+    n = len(stats)  # make_scene (not run_shard) ran: count the scenes here
     return {
         "workers": 1,
         "setup_s": round(setup, 3),
@@ -138,11 +153,7 @@ def bench_one_worker(
         "rejected_attempts": times["rejected"],
         "max_penetration_mm": round(times["max_penetration_m"] * 1000, 3),
         "mean_max_penetration_mm": round(times["mean_penetration_m"] * 1000, 3),
-        f"rest_{REST_CHECK_S:g}s_largest_move_mm": _quantiles(moves, 1000.0),
-        f"rest_{REST_CHECK_S:g}s_heaps_over_1mm_or_1deg": int(
-            sum(m >= 1e-3 or t >= 1.0 for m, t in zip(moves, turns, strict=True))
-        ),
-        f"rest_{REST_CHECK_S:g}s_largest_turn_deg": _quantiles(turns),
+        f"rest_{REST_CHECK_S:g}s": {name: _rest_figures(m) for name, m in motions.items()},
         "objects_per_scene_mean": round(float(np.mean([r["n_objects"] for r in stats])), 2),
         "heap_height_m": _quantiles([r["heap_height_m"] for r in stats]),
         "visible_fraction": _quantiles([f for r in stats for f in r["visible_fractions"]]),
@@ -158,6 +169,15 @@ def bench_two_workers(objects_dir: Path, cfg, shards, out: Path) -> dict:
     wall = time.perf_counter() - t0  # includes starting the two processes (~2-3 s)
     n = sum(r["scenes"] for r in results)
     return {"workers": 2, "wall_s": round(wall, 3), "scenes_per_hour": round(n / wall * 3600, 1)}
+
+
+def _parse(value: str):
+    """A --vary value: an int, a float, a bool or a comma-separated tuple of floats."""
+    if "," in value:
+        return tuple(float(v) for v in value.split(","))
+    if value in ("true", "false"):
+        return value == "true"
+    return float(value) if "." in value or "e" in value else int(value)
 
 
 def main() -> None:
@@ -176,6 +196,14 @@ def main() -> None:
         metavar="KEY=VALUE",
         help="also measure today's defaults with this MuJoCo option set (e.g. noslip_iterations=10)",
     )
+    parser.add_argument(
+        "--vary",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="also measure today's defaults with this one datagen key changed (a row each; "
+        "tuples as 0.9,0.95)",
+    )
     args = parser.parse_args()
     opt_name = "today+" + ",".join(args.model_opt)
     model_opt = {
@@ -193,6 +221,11 @@ def main() -> None:
             name: bench_one_worker(objects_dir, replace(dcfg, **changes), shards, Path(tmp) / name)
             for name, changes in PHYSICS.items()
         }
+        for change in args.vary:
+            key, value = change.split("=", 1)
+            one[f"today, {change}"] = bench_one_worker(
+                objects_dir, replace(dcfg, **{key: _parse(value)}), shards, Path(tmp) / key
+            )
         if model_opt:
             one[opt_name] = bench_one_worker(
                 objects_dir, dcfg, shards, Path(tmp) / "opt", model_opt
@@ -209,6 +242,7 @@ def main() -> None:
         "objects_per_scene": [dcfg.min_objects, dcfg.max_objects],
         "scenes": args.scenes,
         "physics_settings": {name: changes or "defaults" for name, changes in PHYSICS.items()}
+        | {f"today, {change}": change for change in args.vary}
         | ({opt_name: {"model.opt": model_opt}} if model_opt else {}),
         "one_worker": one,
         "physics_speedup_today_vs_before": round(

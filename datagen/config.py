@@ -20,6 +20,8 @@ PHYSICS_BEFORE_SPEED_WORK = {
     "contact_condim": 3,
     "sleep": False,
     "rest_window_s": 0.0,
+    "rest_noslip_iterations": 0,
+    "contact_solimp": (0.9, 0.95),
 }
 
 
@@ -88,6 +90,17 @@ class DatagenConfig:
         2e-4, "... no object may move more than this in the window (else it settles on)"
     )
     rest_max_turn_deg: float = documented(0.2, "... nor turn more than this")
+    rest_noslip_iterations: int = documented(
+        10,
+        "MuJoCo noslip solver iterations from the rest proof on (0: off): soft contacts let round "
+        "parts creep about 1 degree/s however long they settle; noslip stops the creep at a "
+        "fraction of its cost when applied to the whole drop",
+    )
+    contact_solimp: tuple[float, float] = documented(
+        (0.9, 0.95),
+        "MuJoCo solimp (dmin, dmax) of every contact: the impedance a contact reaches at zero "
+        "and at full penetration (closer to 1: harder contacts, less penetration)",
+    )
     sleep: bool = documented(
         True,
         "let resting objects sleep (MuJoCo island sleeping): a settled object costs nothing until "
@@ -110,6 +123,13 @@ class DatagenConfig:
         require_within(self, "rest_window_s", 0.0, 5.0)
         require_within(self, "rest_max_drift_m", 1e-6, 0.01)
         require_within(self, "rest_max_turn_deg", 1e-3, 10.0)
+        require_within(self, "rest_noslip_iterations", 0, 100)
+        dmin, dmax = self.contact_solimp
+        if not 0.0 < dmin <= dmax < 1.0:
+            raise ValueError(
+                f"contact_solimp must be (dmin, dmax) with 0 < dmin <= dmax < 1, got "
+                f"{self.contact_solimp}"
+            )
         if not 1 <= self.min_objects <= self.max_objects:
             raise ValueError(
                 f"need 1 <= min_objects <= max_objects, got {self.min_objects} and {self.max_objects}"

@@ -26,8 +26,7 @@ from datagen import physics
 from datagen.errors import SimulationError
 from datagen.generate import HeapWorker
 from datagen.layouts_config import LayoutsConfig
-from datagen.scene import activate, park_all, wake_all
-from datagen.sim import DroppedHeap
+from datagen.scene import activate, park_all
 
 LAYOUT_STREAM = (
     2**32 - 2
@@ -113,22 +112,18 @@ class LayoutWorker(HeapWorker):
         self.planned = tuple(planned)
         return self.planned
 
-    def random_heap(self, seed: int, index: int) -> DroppedHeap:
-        """Layout `index` of the plan, attempt after attempt until one passes its checks."""
+    def max_attempts(self) -> int:
+        return self.layouts.max_attempts
+
+    def attempt_heap(self, seed: int, index: int, attempt: int) -> physics.HeapResult:
+        """Attempt `attempt` of layout `index` of the plan."""
         layout = self.planned[index]
-        rejected: list[dict] = []
-        steps = 0
-        for attempt in range(self.layouts.max_attempts):
-            rng = layout_rng(seed, layout.heap, layout.part, attempt)
-            result = self.singulate(layout.instances, rng)
-            steps += result.steps
-            if result.ok:
-                return DroppedHeap(result, attempt, rejected, steps)
-            rejected.append({"attempt": attempt, "reason": result.reason})
-        reasons = ", ".join(r["reason"] for r in rejected)
-        raise SimulationError(
-            f"layout {index}: all {self.layouts.max_attempts} attempts failed ({reasons}); raise "
-            "layouts.gap_m (objects rolled into each other) or layouts.max_attempts"
+        return self.singulate(layout.instances, layout_rng(seed, layout.heap, layout.part, attempt))
+
+    def failure_hint(self, index: int) -> str:
+        return (
+            f"layout {index} failed its checks: raise layouts.gap_m (objects rolled into each "
+            "other) or layouts.max_attempts"
         )
 
     def singulate(self, instances: Sequence[int], rng: np.random.Generator) -> physics.HeapResult:
@@ -142,14 +137,9 @@ class LayoutWorker(HeapWorker):
             activate(scene, data, index, pos, physics.random_quaternion(rng))
         mujoco.mj_forward(scene.model, data)
         self.active = list(instances)
-        steps, settled = physics.settle(scene, data, instances, params, params.final_max_steps)
-        if settled and params.rest_window_s > 0:
-            more, settled = physics.prove_rest(
-                scene, data, instances, params, params.final_max_steps
-            )
-            steps += more
-        wake_all(scene.model, data)  # every contact, sleeping bodies' included
-        result = physics.check_heap(scene, data, tuple(instances), params, steps, settled)
+        result = physics.finish_heap(scene, data, instances, params, 0)
         if result.ok and objects_touching(self):
-            return physics.HeapResult(result.instances, False, "touching", steps, 0.0, settled)
+            return physics.HeapResult(
+                result.instances, False, "touching", result.steps, 0.0, result.settled
+            )
         return result

@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import mujoco
@@ -36,6 +37,7 @@ class SettleParams:
     rest_window_s: float
     rest_max_drift_m: float
     rest_max_turn_deg: float
+    rest_noslip_iterations: int
 
     @classmethod
     def from_config(cls, cfg) -> SettleParams:
@@ -138,13 +140,38 @@ def drop_and_settle(
         total_steps += steps
         if not np.all(np.isfinite(data.qpos)):
             return HeapResult(tuple(active), False, "nan", total_steps, float("nan"), False)
+    return finish_heap(scene, data, active, params, total_steps)
+
+
+def finish_heap(
+    scene: CompiledScene,
+    data: mujoco.MjData,
+    active: Sequence[int],
+    params: SettleParams,
+    steps_so_far: int,
+) -> HeapResult:
+    """The end of every heap and layout: the final settle, the rest proof (when
+    rest_window_s > 0) and the stability checks on every contact."""
     steps, settled = settle(scene, data, active, params, params.final_max_steps)
-    total_steps += steps
+    total_steps = steps_so_far + steps
     if settled and params.rest_window_s > 0:
         steps, settled = prove_rest(scene, data, active, params, params.final_max_steps)
         total_steps += steps
     wake_all(scene.model, data)  # every contact of the final state, sleeping bodies' included
     return check_heap(scene, data, tuple(active), params, total_steps, settled)
+
+
+@contextmanager
+def noslip(model: mujoco.MjModel, iterations: int) -> Iterator[None]:
+    """Inside the block MuJoCo runs `iterations` noslip solver iterations per step (a
+    post-processing of the contact forces that removes the slip soft contacts allow); the
+    model's setting returns after it."""
+    saved = model.opt.noslip_iterations
+    model.opt.noslip_iterations = iterations
+    try:
+        yield
+    finally:
+        model.opt.noslip_iterations = saved
 
 
 def heap_poses(scene: CompiledScene, data: mujoco.MjData, active: Sequence[int]) -> np.ndarray:
@@ -171,24 +198,26 @@ def prove_rest(
     than rest_max_drift_m nor turns more than rest_max_turn_deg, or `max_steps` run out. Speed
     tolerances alone accept a heap still creeping; this is the proof a dataset's heap is at rest.
     Every object starts the proof awake and may fall asleep again in it (an object only sleeps
-    after staying below the sleep tolerance). Measured on parts heaps: a second of simulation
-    with everything awake after the proof moved no object 1 mm nor turned one 1 degree
-    (benchmarks/datagen.py), as fast again as a proof with every object kept awake.
+    after staying below the sleep tolerance), as fast again as a proof with every object kept
+    awake and with the same rest figures. The proof runs rest_noslip_iterations noslip
+    iterations per step: without them round parts kept creeping about 1 degree/s after any
+    proof (benchmarks/datagen.py measures a second of awake simulation after it).
     Returns (steps taken, at rest)."""
     model = scene.model
     window = max(1, round(params.rest_window_s / model.opt.timestep))
     steps = 0
     wake_all(model, data)
-    while steps + window <= max_steps:
-        before = heap_poses(scene, data, active)
-        for _ in range(window):
-            mujoco.mj_step(model, data)
-        steps += window
-        if not np.all(np.isfinite(data.qpos)):
-            return steps, False
-        drift, turn = largest_motion(before, heap_poses(scene, data, active))
-        if drift <= params.rest_max_drift_m and turn <= params.rest_max_turn_deg:
-            return steps, True
+    with noslip(model, params.rest_noslip_iterations):
+        while steps + window <= max_steps:
+            before = heap_poses(scene, data, active)
+            for _ in range(window):
+                mujoco.mj_step(model, data)
+            steps += window
+            if not np.all(np.isfinite(data.qpos)):
+                return steps, False
+            drift, turn = largest_motion(before, heap_poses(scene, data, active))
+            if drift <= params.rest_max_drift_m and turn <= params.rest_max_turn_deg:
+                return steps, True
     return steps, False
 
 

@@ -92,6 +92,7 @@ class HeapSim:
         model.opt.impratio = cfg.impratio
         hulls = [g for inst in self.scene.instances for g in inst.hull_geoms]
         model.geom_condim[hulls] = cfg.contact_condim  # a contact takes the larger of its pair's
+        model.geom_solimp[:, :2] = cfg.contact_solimp  # every geom: a contact mixes its pair's
         set_sleep(model, cfg.sleep_tolerance if cfg.sleep else None)
         self.data = mujoco.MjData(self.scene.model)
         self.renderer = SceneRenderer(self.scene)
@@ -111,24 +112,35 @@ class HeapSim:
         return result
 
     def random_heap(self, seed: int, index: int) -> DroppedHeap:
-        """Drop heap `index` of stream `seed`: cfg.min_objects to cfg.max_objects instances,
-        attempt after attempt until one passes the stability checks."""
+        """Drop heap `index` of stream `seed`, attempt after attempt (each with a fresh derived
+        generator) until one passes the stability checks."""
         rejected: list[dict] = []
         steps = 0
-        for attempt in range(self.cfg.max_scene_attempts):
-            rng = scene_rng(seed, index, attempt)
-            n = int(rng.integers(self.cfg.min_objects, self.cfg.max_objects + 1))
-            result = self.drop(physics.choose_instances(self.scene, n, rng), rng)
+        for attempt in range(self.max_attempts()):
+            result = self.attempt_heap(seed, index, attempt)
             steps += result.steps
             if result.ok:
                 return DroppedHeap(result, attempt, rejected, steps)
             rejected.append({"attempt": attempt, "reason": result.reason})
         reasons = ", ".join(r["reason"] for r in rejected)
         raise SimulationError(
-            f"scene {index}: all {self.cfg.max_scene_attempts} attempts failed the stability checks "
-            f"({reasons}). Lower datagen.max_objects, enlarge datagen.workspace_size_m relative to "
-            "datagen.drop_region_m, raise datagen.final_settle_max_steps, or raise "
-            "datagen.max_scene_attempts."
+            f"{self.failure_hint(index)} (all {self.max_attempts()} attempts failed: {reasons})"
+        )
+
+    def max_attempts(self) -> int:
+        return self.cfg.max_scene_attempts
+
+    def attempt_heap(self, seed: int, index: int, attempt: int) -> physics.HeapResult:
+        """Attempt `attempt` of heap `index`: cfg.min_objects to cfg.max_objects instances."""
+        rng = scene_rng(seed, index, attempt)
+        n = int(rng.integers(self.cfg.min_objects, self.cfg.max_objects + 1))
+        return self.drop(physics.choose_instances(self.scene, n, rng), rng)
+
+    def failure_hint(self, index: int) -> str:
+        return (
+            f"scene {index} failed the stability checks: lower datagen.max_objects, enlarge "
+            "datagen.workspace_size_m relative to datagen.drop_region_m, raise "
+            "datagen.final_settle_max_steps, or raise datagen.max_scene_attempts"
         )
 
     def place(self, poses: Sequence[PlacedPose]) -> None:
