@@ -10,7 +10,8 @@ PHYSICS (the generator before the physics-speed work, and today's defaults), the
 two workers under today's defaults, and prints one JSON document: speeds compare only within it.
 `--vary` adds a row of today's defaults with one datagen key changed (one change at a time).
 For every heap it also measures rest: everything awake, one second more of simulation, the
-largest move and turn of any object, under the rest proof's solver and without noslip. Nothing here is asserted: the figures go into the README.
+largest move and turn of any object, under the rest proof's solver and without noslip.
+Nothing here is asserted: the figures go into the README.
 """
 
 from __future__ import annotations

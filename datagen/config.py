@@ -20,8 +20,6 @@ PHYSICS_BEFORE_SPEED_WORK = {
     "contact_condim": 3,
     "sleep": False,
     "rest_window_s": 0.0,
-    "rest_noslip_iterations": 0,
-    "contact_solimp": (0.9, 0.95),
 }
 
 
@@ -91,15 +89,18 @@ class DatagenConfig:
     )
     rest_max_turn_deg: float = documented(0.2, "... nor turn more than this")
     rest_noslip_iterations: int = documented(
-        10,
-        "MuJoCo noslip solver iterations from the rest proof on (0: off): soft contacts let round "
-        "parts creep about 1 degree/s however long they settle; noslip stops the creep at a "
-        "fraction of its cost when applied to the whole drop",
+        0,
+        "MuJoCo noslip solver iterations in the rest proof (0: off). Soft contacts let round parts "
+        "creep about 1 degree/s after any proof; on 40 paper heaps 10 iterations left 1 heap over "
+        "the 1 mm / 1 degree rest bound instead of 3, for 27% more physics and 15 rejected "
+        "attempts instead of 9 (benchmarks/results/datagen_final_noslip_2vcpu_1024.json)",
     )
     contact_solimp: tuple[float, float] = documented(
         (0.9, 0.95),
         "MuJoCo solimp (dmin, dmax) of every contact: the impedance a contact reaches at zero "
-        "and at full penetration (closer to 1: harder contacts, less penetration)",
+        "and at full penetration (MuJoCo's default). Harder (0.95, 0.99) made 28 rejected "
+        "attempts on 40 paper heaps instead of 15 (both with noslip in the proof), at 1.4x the "
+        "physics",
     )
     sleep: bool = documented(
         True,

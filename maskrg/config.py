@@ -54,6 +54,13 @@ class ModelConfig:
     detections_per_image: int = documented(100, "most detections per image (COCO's maxDets is 100)")
     score_threshold: float = documented(0.05, "detections below this confidence are dropped")
     mask_head_layers: int = documented(4, "3x3 conv layers of the mask head (torchvision: 4)")
+    mask_roi_size: int = documented(
+        14,
+        "side of the feature window the mask head reads per detection; it predicts masks of "
+        "twice this side (torchvision: 14, 28x28 masks). A 28x28 mask stretched over a 150-pixel "
+        "part is 5 pixels per cell at the boundary",
+    )
+    mask_head_channels: int = documented(256, "channels of the mask head's conv layers")
     first_conv_fp32: bool = documented(
         False, "run the backbone's first convolution in float32 under bf16 autocast"
     )
@@ -75,6 +82,12 @@ class ModelConfig:
             raise ValueError("box_batch_size_per_image and rpn_batch_size_per_image must be >= 8")
         if not 1 <= self.mask_head_layers <= 8:
             raise ValueError(f"mask_head_layers must be in [1, 8], got {self.mask_head_layers}")
+        if not 7 <= self.mask_roi_size <= 64:
+            raise ValueError(f"mask_roi_size must be in [7, 64], got {self.mask_roi_size}")
+        if not 16 <= self.mask_head_channels <= 512:
+            raise ValueError(
+                f"mask_head_channels must be in [16, 512], got {self.mask_head_channels}"
+            )
 
 
 @dataclass(frozen=True)

@@ -16,7 +16,7 @@ from torch import nn
 from torchvision.models.detection import MaskRCNN
 from torchvision.models.detection.anchor_utils import AnchorGenerator
 from torchvision.models.detection.backbone_utils import mobilenet_backbone, resnet_fpn_backbone
-from torchvision.models.detection.mask_rcnn import MaskRCNNHeads
+from torchvision.models.detection.mask_rcnn import MaskRCNNHeads, MaskRCNNPredictor
 from torchvision.models.detection.transform import GeneralizedRCNNTransform
 from torchvision.ops import MultiScaleRoIAlign
 
@@ -119,13 +119,20 @@ def build_model(cfg: ModelConfig, native_size: int) -> MaskRCNN:
         rpn_post_nms_top_n_test=cfg.rpn_post_nms_top_n_test,
         rpn_batch_size_per_image=cfg.rpn_batch_size_per_image,
         box_roi_pool=MultiScaleRoIAlign(list(FEATURE_MAPS), output_size=7, sampling_ratio=2),
-        mask_roi_pool=MultiScaleRoIAlign(list(FEATURE_MAPS), output_size=14, sampling_ratio=2),
-        mask_head=MaskRCNNHeads(backbone.out_channels, [256] * cfg.mask_head_layers, 1),
+        mask_roi_pool=MultiScaleRoIAlign(
+            list(FEATURE_MAPS), output_size=cfg.mask_roi_size, sampling_ratio=2
+        ),
+        mask_head=MaskRCNNHeads(
+            backbone.out_channels, [cfg.mask_head_channels] * cfg.mask_head_layers, 1
+        ),
         box_batch_size_per_image=cfg.box_batch_size_per_image,
         box_positive_fraction=cfg.box_positive_fraction,
         box_detections_per_img=cfg.detections_per_image,
         box_score_thresh=cfg.score_threshold,
     )
+    if cfg.mask_head_channels != 256:  # torchvision's predictor assumes 256 input channels
+        channels = cfg.mask_head_channels
+        model.roi_heads.mask_predictor = MaskRCNNPredictor(channels, channels, NUM_CLASSES)
     if not cfg.image_size:
         t = model.transform
         model.transform = NativeScaleTransform(

@@ -78,3 +78,36 @@ def test_precision_resolution():
         assert torch.mm(torch.ones(2, 2), torch.ones(2, 2)).dtype == torch.bfloat16
     with autocast(cpu, "fp32"):
         assert torch.mm(torch.ones(2, 2), torch.ones(2, 2)).dtype == torch.float32
+
+
+@pytest.mark.parametrize(("roi_size", "channels"), [(14, 256), (28, 64)])
+def test_the_mask_head_predicts_masks_twice_its_window_and_trains_on_them(roi_size, channels):
+    torch.manual_seed(0)
+    cfg = replace(
+        SMALL, backbone="resnet18_fpn", mask_roi_size=roi_size, mask_head_channels=channels
+    )
+    model = build_model(cfg, 96).train()
+    sides = []
+    model.roi_heads.mask_predictor.register_forward_hook(
+        lambda module, args, out: sides.append(out.shape[-1])
+    )
+    masks = torch.zeros(1, 96, 96, dtype=torch.uint8)
+    masks[0, 20:60, 30:50] = 1
+    target = {
+        "boxes": torch.tensor([[30.0, 20.0, 50.0, 60.0]]),
+        "labels": torch.tensor([1]),
+        "masks": masks,
+    }
+    losses = model([torch.randn(3, 96, 96)], [target])
+    assert sides == [2 * roi_size]
+    assert torch.isfinite(losses["loss_mask"]) and losses["loss_mask"] > 0
+    losses["loss_mask"].backward()
+    grads = [p.grad for p in model.roi_heads.mask_head.parameters() if p.grad is not None]
+    assert grads and all(torch.isfinite(g).all() for g in grads)
+
+
+def test_mask_head_settings_out_of_range_are_refused():
+    with pytest.raises(ValueError, match="mask_roi_size"):
+        ModelConfig(mask_roi_size=4)
+    with pytest.raises(ValueError, match="mask_head_channels"):
+        ModelConfig(mask_head_channels=8)
