@@ -21,6 +21,7 @@ from datagen.object_sets import (
     ObjectSet,
     check_new_set_name,
     load_mesh,
+    load_meshes,
     load_set,
     mesh_hash,
     save_frozen_mesh,
@@ -44,10 +45,16 @@ def freeze_set(
     set_dir = Path(objects_root) / name
     specs = []
     for spec in obj_set.objects:
-        mesh = load_mesh(obj_set, spec)
+        mesh, proxy = load_meshes(obj_set, spec)
         rel = f"meshes/{spec.name}{FROZEN_SUFFIX}"
         save_frozen_mesh(mesh, set_dir / rel)
-        specs.append(replace(spec, source=rel, scale=1.0, mesh_sha256=mesh_hash(mesh)))
+        proxy_rel = ""
+        if proxy is not mesh:
+            proxy_rel = f"meshes/{spec.name}_proxy{FROZEN_SUFFIX}"
+            save_frozen_mesh(proxy, set_dir / proxy_rel)
+        specs.append(
+            replace(spec, source=rel, proxy=proxy_rel, scale=1.0, mesh_sha256=mesh_hash(mesh))
+        )
     provenance = {"frozen_from": obj_set.name, "frozen_with": dict(frozen_with)}
     return write_manifest(set_dir, name, specs, provenance)
 

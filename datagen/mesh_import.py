@@ -1,9 +1,11 @@
 """Importing a folder of mesh files as an object set: loading, repair, units, manifest.
 
 `import_folder` turns every usable mesh file of a folder into one object of a new set under
-`<objects_root>/<name>/` (see `datagen.object_sets`): the mesh is repaired (`repair_mesh`),
-scaled to metres and stored as `meshes/<object>.ply`; a file that cannot be used is reported
-with its reason.
+`<objects_root>/<name>/` (see `datagen.object_sets`): the file's pieces are merged into one
+mesh (scene node transforms applied), repaired by the ladder of `datagen.mesh_repair`, scaled to
+metres and stored as `meshes/<object>.ply`, with `meshes/<object>_proxy.ply` beside it when the
+collision proxy is not the surface itself. What each rung did is recorded per object in the
+manifest's `repairs` and in the report; a file that cannot be used is reported with its reason.
 """
 
 from __future__ import annotations
@@ -13,11 +15,11 @@ import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import numpy as np
 import trimesh
 
 from common.files import write_bytes_atomic
 from datagen.errors import MeshError, ObjectSetError
+from datagen.mesh_repair import Repaired, repair
 from datagen.object_sets import ObjectSpec, check_new_set_name, write_manifest
 
 log = logging.getLogger("datagen.mesh_import")
@@ -50,43 +52,27 @@ def _load_any(path: Path) -> trimesh.Trimesh:
     return loaded
 
 
-def repair_mesh(mesh: trimesh.Trimesh, label: str) -> trimesh.Trimesh:
-    """Merge vertices, drop degenerate faces, fill small holes, fix winding and normals.
-    Raises MeshError (naming `label`) when the mesh is empty, non-finite or cannot be closed."""
-    if len(mesh.vertices) == 0 or len(mesh.faces) == 0:
-        raise MeshError(f"{label}: the mesh is empty (no vertices or faces)")
-    if not np.all(np.isfinite(mesh.vertices)):
-        bad = int((~np.isfinite(mesh.vertices)).any(axis=1).sum())
-        raise MeshError(
-            f"{label}: {bad} vertices are NaN or infinite; fix the file in a mesh editor"
-        )
-    mesh = mesh.copy()
-    mesh.merge_vertices()
-    mesh.update_faces(mesh.nondegenerate_faces())
-    mesh.update_faces(mesh.unique_faces())
-    mesh.remove_unreferenced_vertices()
-    if not mesh.is_watertight:
-        trimesh.repair.fill_holes(mesh)
-    if not mesh.is_watertight:
-        raise MeshError(
-            f"{label}: the mesh is not closed and its holes are too large to fill; "
-            "close it in a mesh editor (e.g. Blender's 'Fill Holes') and import again"
-        )
-    trimesh.repair.fix_winding(mesh)
-    # multibody: orient every closed piece outward on its own; a file of several pieces with one
-    # inside-out would otherwise subtract that piece's volume (and mass) instead of adding it.
-    # (A closed inner cavity surface thus counts as solid, as it does in the collision hulls.)
-    trimesh.repair.fix_normals(mesh, multibody=True)
-    if not mesh.is_volume or mesh.volume <= 0:
-        raise MeshError(f"{label}: the closed mesh encloses no volume (volume {mesh.volume:.3g})")
-    return mesh
-
-
 @dataclass
 class ImportReport:
     imported: list[str] = field(default_factory=list)
     rejected: list[tuple[str, str]] = field(default_factory=list)  # (file, reason)
     manifest_path: Path | None = None
+    repairs: dict[str, dict] = field(default_factory=dict)  # object -> repair_record
+
+
+def repair_record(path: Path, repaired: Repaired, factor: float) -> dict:
+    """What the ladder did to one file, in metres after scaling (the manifest's `repairs`)."""
+    visual, proxy = repaired.visual, repaired.proxy
+    return {
+        "file": path.name,
+        "rung": repaired.rung,
+        "steps": list(repaired.steps),
+        "pieces": int(len(visual.split(only_watertight=False))),
+        "visual_closed": bool(visual.is_watertight),
+        "visual_volume_m3": float(visual.volume) * factor**3 if visual.is_volume else None,
+        "proxy_volume_m3": float(proxy.volume) * factor**3,
+        "proxy": not repaired.proxy_is_visual,
+    }
 
 
 def _object_name(path: Path, taken: set[str]) -> str:
@@ -134,7 +120,8 @@ def import_folder(
     specs: list[ObjectSpec] = []
     for path in files:
         try:
-            mesh = repair_mesh(_load_any(path), path.name)
+            repaired = repair(_load_any(path), path.name)
+            mesh = repaired.visual
             extent = float(mesh.extents.max())
             factor = (
                 target_size_m / extent
@@ -153,14 +140,21 @@ def import_folder(
             report.rejected.append((str(path), str(exc)))
             log.warning("rejected %s", exc)
             continue
-        mesh.apply_scale(factor)
         obj_name = _object_name(path, {s.name for s in specs})
-        rel = f"meshes/{obj_name}.ply"
-        _write_mesh_atomic(mesh, set_dir / rel)
-        specs.append(ObjectSpec(name=obj_name, source=rel, density_kg_m3=density_kg_m3))
+        report.repairs[obj_name] = repair_record(path, repaired, factor)
+        rel, proxy_rel = f"meshes/{obj_name}.ply", ""
+        _write_mesh_atomic(mesh.copy().apply_scale(factor), set_dir / rel)
+        if not repaired.proxy_is_visual:
+            proxy_rel = f"meshes/{obj_name}_proxy.ply"
+            _write_mesh_atomic(repaired.proxy.copy().apply_scale(factor), set_dir / proxy_rel)
+        specs.append(
+            ObjectSpec(name=obj_name, source=rel, density_kg_m3=density_kg_m3, proxy=proxy_rel)
+        )
         report.imported.append(obj_name)
+        if repaired.steps:
+            log.info("%s: %s (%s)", path.name, repaired.rung, "; ".join(repaired.steps))
     if specs:
-        provenance = {"imported_from": str(source_dir.resolve())}
+        provenance = {"imported_from": str(source_dir.resolve()), "repairs": report.repairs}
         report.manifest_path = write_manifest(set_dir, name, specs, provenance)
     return report
 

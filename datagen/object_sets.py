@@ -45,6 +45,9 @@ class ObjectSpec:
     friction: float = DEFAULT_FRICTION
     max_instances: int = DEFAULT_MAX_INSTANCES
     mesh_sha256: str = ""  # a frozen mesh's exact geometry (`mesh_hash`), checked when loaded
+    # A closed collision proxy (mesh path, as `source`) when the source surface is open: mass,
+    # inertia and decomposition come from it, the camera sees `source` (datagen.mesh_repair).
+    proxy: str = ""
 
 
 @dataclass(frozen=True)
@@ -145,19 +148,34 @@ def mesh_hash(mesh: trimesh.Trimesh) -> str:
 
 
 def load_mesh(obj_set: ObjectSet, spec: ObjectSpec) -> trimesh.Trimesh:
-    """An object's mesh in metres, centred at its centre of mass."""
-    if spec.source.startswith("builtin:"):
-        set_name, shape = spec.source.removeprefix("builtin:").split("/", 1)
-        mesh = shapes.build_shape(set_name, shape)
-    elif spec.source.endswith(FROZEN_SUFFIX):
-        # Stored exactly as it was used (already in metres about its centre of mass): centring
-        # it again would move it by round-off and change its hash.
-        return _load_frozen_mesh(obj_set.root / spec.source, spec)
-    else:
-        mesh = trimesh.load(obj_set.root / spec.source, force="mesh", process=True)
+    """An object's (visual) mesh in metres, centred at its centre of mass."""
+    return load_meshes(obj_set, spec)[0]
+
+
+def load_meshes(obj_set: ObjectSet, spec: ObjectSpec) -> tuple[trimesh.Trimesh, trimesh.Trimesh]:
+    """(visual, proxy) in metres, both centred at the proxy's centre of mass; the proxy is the
+    visual mesh itself unless the manifest names one."""
+    visual = _read_source(obj_set, spec, spec.source)
+    proxy = _read_source(obj_set, spec, spec.proxy) if spec.proxy else visual
+    if not spec.source.endswith(FROZEN_SUFFIX):
+        # A frozen mesh is stored exactly as it was used (already about its centre of mass):
+        # centring it again would move it by round-off and change its hash.
+        shift = -proxy.center_mass
+        visual.apply_translation(shift)
+        if proxy is not visual:
+            proxy.apply_translation(shift)
+    return visual, proxy
+
+
+def _read_source(obj_set: ObjectSet, spec: ObjectSpec, source: str) -> trimesh.Trimesh:
+    if source.startswith("builtin:"):
+        set_name, shape = source.removeprefix("builtin:").split("/", 1)
+        return shapes.build_shape(set_name, shape)
+    if source.endswith(FROZEN_SUFFIX):
+        return _load_frozen_mesh(obj_set.root / source, spec if source == spec.source else None)
+    mesh = trimesh.load(obj_set.root / source, force="mesh", process=True)
     if spec.scale != 1.0:
         mesh.apply_scale(spec.scale)
-    mesh.apply_translation(-mesh.center_mass)
     return mesh
 
 
@@ -171,7 +189,9 @@ def save_frozen_mesh(mesh: trimesh.Trimesh, path: Path) -> None:
         )
 
 
-def _load_frozen_mesh(path: Path, spec: ObjectSpec) -> trimesh.Trimesh:
+def _load_frozen_mesh(path: Path, spec: ObjectSpec | None) -> trimesh.Trimesh:
+    """A frozen mesh; its geometry is checked against spec.mesh_sha256 (a proxy's, spec None,
+    is not: the visual mesh's hash names the object)."""
     try:
         with np.load(path) as data:
             vertices = np.asarray(data["vertices"], np.float64)
@@ -182,7 +202,7 @@ def _load_frozen_mesh(path: Path, spec: ObjectSpec) -> trimesh.Trimesh:
             f"`git checkout -- {path}` or freeze the set again"
         ) from None
     mesh = trimesh.Trimesh(vertices, faces, process=False)
-    if mesh_hash(mesh) != spec.mesh_sha256:
+    if spec is not None and mesh_hash(mesh) != spec.mesh_sha256:
         raise ObjectSetError(
             f"frozen mesh {path} does not hold the geometry its manifest records "
             f"(sha256 {mesh_hash(mesh)[:12]}, manifest {spec.mesh_sha256[:12]}); a frozen file was "

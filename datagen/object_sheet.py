@@ -64,14 +64,22 @@ def _hull_faces(asset: ObjectAsset) -> tuple[np.ndarray, list[tuple[float, float
     return np.concatenate(triangles), colours
 
 
+def trimesh_edges(asset: ObjectAsset) -> np.ndarray:
+    """The visual mesh's unique edges as (E, 2, 3) segments."""
+    faces = np.asarray(asset.visual_faces)
+    edges = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
+    return np.asarray(asset.visual_vertices)[np.unique(edges, axis=0)]
+
+
 def _hull_count_text(n: int) -> str:
     return f"{n} hull" if n == 1 else f"{n} hulls"
 
 
 def _cell_title(asset: ObjectAsset, extent_m: float) -> str:
+    proxy = "" if asset.visual_closed else " of the proxy"
     return (
-        f"{asset.name}\n{_hull_count_text(len(asset.hulls))}, {_mass_text(asset.mass_kg)}, "
-        f"{extent_m * 1000:.0f} mm"
+        f"{asset.name}\n{_hull_count_text(len(asset.hulls))}{proxy}, "
+        f"{_mass_text(asset.mass_kg)}, {extent_m * 1000:.0f} mm"
     )
 
 
@@ -93,6 +101,12 @@ def _draw_cell(ax, asset: ObjectAsset) -> float:  # ax: mpl_toolkits.mplot3d.Axe
             lightsource=LightSource(azdeg=SHEET_LIGHT_AZIM_DEG, altdeg=SHEET_LIGHT_ALT_DEG),
         )
     )
+    if not asset.visual_closed:
+        # An open surface with a closed proxy: its edges drawn over the proxy's hulls.
+        from mpl_toolkits.mplot3d.art3d import Line3DCollection
+
+        surface = trimesh_edges(asset)
+        ax.add_collection3d(Line3DCollection(surface, colors=(0, 0, 0, 0.8), linewidths=0.4))
     points = triangles.reshape(-1, 3)
     centre = (points.min(axis=0) + points.max(axis=0)) / 2
     half = max(float(np.ptp(points, axis=0).max()) / 2, 1e-6)

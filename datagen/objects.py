@@ -24,7 +24,7 @@ import trimesh
 from common.config_fields import params_from_config
 from common.files import atomic_path, file_sha256, write_json_atomic
 from datagen.errors import MeshError, ObjectSetError
-from datagen.object_sets import MANIFEST, ObjectSet, ObjectSpec, load_mesh, load_set, mesh_hash
+from datagen.object_sets import MANIFEST, ObjectSet, ObjectSpec, load_meshes, load_set, mesh_hash
 
 CACHE_VERSION = 1  # bump when the cached decomposition format changes
 
@@ -37,7 +37,9 @@ def set_input_hashes(objects_config) -> dict[str, str]:
         return {}
     hashes = {MANIFEST: file_sha256(obj_set.root / MANIFEST)}
     for spec in obj_set.objects:
-        hashes[spec.source] = file_sha256(obj_set.root / spec.source)
+        for source in (spec.source, spec.proxy):
+            if source:
+                hashes[source] = file_sha256(obj_set.root / source)
     return hashes
 
 
@@ -137,32 +139,52 @@ class ObjectAsset:
     volume_m3: float
     friction: float
     max_instances: int
-    bounding_radius_m: float  # of the visual mesh about its centre of mass
-    asset_hash: str  # of the visual mesh
+    bounding_radius_m: float  # of the visual mesh and the hulls about the centre of mass
+    asset_hash: str  # of the visual mesh (and of the proxy, when the object has one)
     # MuJoCo's maxhullvert for the hulls: the decomposition's own limit travels with its hulls,
     # so every scene built from them collides with what `objects.max_hull_vertices` asked for.
     max_hull_vertices: int
+    # An open visual surface (an imported scan or sheet, with a closed proxy for the physics):
+    # MuJoCo must not compute a volume for it (scene.py gives it shell inertia).
+    visual_closed: bool = True
 
 
 def build_asset(
-    spec: ObjectSpec, mesh: trimesh.Trimesh, hulls: Sequence[Hull], max_hull_vertices: int
+    spec: ObjectSpec,
+    mesh: trimesh.Trimesh,
+    hulls: Sequence[Hull],
+    max_hull_vertices: int,
+    proxy: trimesh.Trimesh | None = None,
 ) -> ObjectAsset:
-    mesh = mesh.copy()
-    mesh.density = spec.density_kg_m3
+    """The asset of `mesh` (what is rendered); mass, inertia and volume come from `proxy`, the
+    closed solid it stands for (the mesh itself when None)."""
+    solid = (proxy if proxy is not None else mesh).copy()
+    solid.density = spec.density_kg_m3
+    asset_hash = mesh_hash(mesh)
+    if proxy is not None and proxy is not mesh:
+        asset_hash = hashlib.sha256(f"{asset_hash}+{mesh_hash(proxy)}".encode()).hexdigest()
+    points = [np.asarray(mesh.vertices)] + [np.asarray(v) for v, _ in hulls]
     return ObjectAsset(
         name=spec.name,
         visual_vertices=np.asarray(mesh.vertices, np.float64),
         visual_faces=np.asarray(mesh.faces, np.int32),
         hulls=tuple(hulls),
-        mass_kg=float(mesh.mass),
-        inertia_kg_m2=np.asarray(mesh.moment_inertia, np.float64),
-        volume_m3=float(mesh.volume),
+        mass_kg=float(solid.mass),
+        inertia_kg_m2=np.asarray(solid.moment_inertia, np.float64),
+        volume_m3=float(solid.volume),
         friction=spec.friction,
         max_instances=spec.max_instances,
-        bounding_radius_m=float(np.linalg.norm(mesh.vertices, axis=1).max()),
-        asset_hash=mesh_hash(mesh),
+        bounding_radius_m=_bounding_radius(mesh, proxy, points),
+        asset_hash=asset_hash,
         max_hull_vertices=max_hull_vertices,
+        visual_closed=proxy is None or proxy is mesh or bool(mesh.is_watertight),
     )
+
+
+def _bounding_radius(mesh, proxy, points: list[np.ndarray]) -> float:
+    if proxy is None or proxy is mesh:  # as before proxies: the visual mesh's radius
+        return float(np.linalg.norm(mesh.vertices, axis=1).max())
+    return float(max(np.linalg.norm(p, axis=1).max() for p in points))
 
 
 def save_asset(asset: ObjectAsset, path: Path) -> None:
@@ -207,6 +229,7 @@ def load_assets(objects_run_dir: Path) -> list[ObjectAsset]:
                     bounding_radius_m=entry["bounding_radius_m"],
                     asset_hash=entry["asset_hash"],
                     max_hull_vertices=max_hull_vertices,
+                    visual_closed=entry.get("visual_closed", True),
                 )
             )
     return assets
@@ -220,10 +243,10 @@ def _decompose_one(job: tuple[ObjectSet, ObjectSpec, DecompositionParams, str]) 
     import time
 
     t0 = time.perf_counter()
-    mesh = load_mesh(obj_set, spec)
-    hulls, hit = decompose(mesh, params, Path(cache_dir))
+    mesh, proxy = load_meshes(obj_set, spec)
+    hulls, hit = decompose(proxy, params, Path(cache_dir))
     seconds = time.perf_counter() - t0
-    asset = build_asset(spec, mesh, hulls, params.max_hull_vertices)
+    asset = build_asset(spec, mesh, hulls, params.max_hull_vertices, proxy)
     united = union_volume(hulls)
     return {
         "asset": asset,
@@ -232,7 +255,7 @@ def _decompose_one(job: tuple[ObjectSet, ObjectSpec, DecompositionParams, str]) 
         "hull_volume_sum_m3": float(sum(trimesh.Trimesh(v, f).volume for v, f in hulls)),
         "union_volume_m3": united,
         "volume_error": abs(united - asset.volume_m3) / asset.volume_m3,
-        "convex_hull_ratio": asset.volume_m3 / float(mesh.convex_hull.volume),
+        "convex_hull_ratio": asset.volume_m3 / float(proxy.convex_hull.volume),
     }
 
 
@@ -286,6 +309,7 @@ def decompose_set(
                 "convex_hull_ratio": r["convex_hull_ratio"],
                 "decompose_seconds": round(r["seconds"], 3),
                 "cache_hit": r["cache_hit"],
+                "visual_closed": asset.visual_closed,
             }
         )
     index = {

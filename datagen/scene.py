@@ -115,13 +115,20 @@ def _copies(assets: Sequence[ObjectAsset], copies: Sequence[int] | None) -> list
 
 
 def _add_mesh(
-    spec: mujoco.MjSpec, name: str, vertices: np.ndarray, faces: np.ndarray, maxhullvert: int
+    spec: mujoco.MjSpec,
+    name: str,
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    maxhullvert: int,
+    closed: bool = True,
 ):
     mesh = spec.add_mesh()
     mesh.name = name
     mesh.uservert = np.asarray(vertices, np.float64).ravel().tolist()
     mesh.userface = np.asarray(faces, np.int32).ravel().tolist()
     mesh.maxhullvert = maxhullvert
+    if not closed:  # an open surface has no volume for MuJoCo to compute (a visual mesh only)
+        mesh.inertia = mujoco.mjtMeshInertia.mjMESH_INERTIA_SHELL
     return mesh
 
 
@@ -176,6 +183,7 @@ def build_spec(
             asset.visual_vertices,
             asset.visual_faces,
             asset.max_hull_vertices,
+            closed=asset.visual_closed,
         )
         for c in range(copies[k]):
             body = world.add_body()

@@ -130,7 +130,9 @@ def _cmd_objects(args: argparse.Namespace) -> int:
             density_kg_m3=args.density,
         )
         for name in report.imported:
-            print(f"imported {name}")
+            fixed = report.repairs.get(name, {})
+            steps = "; ".join(fixed.get("steps", ())) or "closed as it was"
+            print(f"imported {name} ({fixed.get('rung', 'clean')}: {steps})")
         for path, reason in report.rejected:
             print(f"rejected {path}: {reason}")
         print(f"set '{args.name}': {len(report.imported)} objects -> {report.manifest_path}")

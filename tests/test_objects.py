@@ -19,6 +19,7 @@ import trimesh
 
 from datagen import mesh_import, object_sets, objects, objects_stage
 from datagen.errors import MeshError, ObjectSetError
+from datagen.mesh_repair import repair
 from datagen.objects import DecompositionParams
 from datagen.objects_config import ObjectsConfig
 
@@ -172,7 +173,8 @@ def import_dir(tmp_path) -> tuple[Path, dict[str, float]]:
 
 
 GOOD = {"ball", "box", "cyl", "gbox", "obox", "two", "holed"}
-BAD = {"empty.obj", "nan.obj", "tri.stl", "grid.ply"}
+SHEETS = {"tri", "grid"}  # open flat surfaces: imported with a one-voxel-thick proxy
+BAD = {"empty.obj", "nan.obj"}
 
 
 # --------------------------------------------------------------------------- built-in sets
@@ -407,41 +409,45 @@ def test_import_folder(import_dir, tmp_path) -> None:
     root = tmp_path / "objects"
     report = mesh_import.import_folder(src, "mine", root, scale=MM)
 
-    assert sorted(report.imported) == sorted(GOOD)
+    assert sorted(report.imported) == sorted(GOOD | SHEETS)
     rejected = {Path(f).name: reason for f, reason in report.rejected}
     assert set(rejected) == BAD
     for file, reason in rejected.items():
         assert file in reason  # every reason names its file
-    assert "NaN" in rejected["nan.obj"]
-    assert "not closed" in rejected["tri.stl"] or "no volume" in rejected["tri.stl"]
-    assert "not closed" in rejected["grid.ply"]
+    assert "NaN" in rejected["nan.obj"] and "empty" in rejected["empty.obj"]
+    assert {n for n, r in report.repairs.items() if r["rung"] == "remesh"} == SHEETS
 
     # manifest.json
     assert report.manifest_path == root / "mine" / "manifest.json"
     manifest = json.loads(report.manifest_path.read_text("utf-8"))
     assert manifest["name"] == "mine"
-    assert sorted(o["name"] for o in manifest["objects"]) == sorted(GOOD)
+    assert sorted(o["name"] for o in manifest["objects"]) == sorted(GOOD | SHEETS)
+    assert manifest["repairs"] == report.repairs
     for entry in manifest["objects"]:
         assert (root / "mine" / entry["source"]).is_file()
         assert entry["scale"] == 1.0  # meshes are stored in metres
+        # A proxy file where the surface is open; the 3-vertex triangle renders as its proxy.
+        assert bool(entry["proxy"]) == (entry["name"] == "grid")
 
     # load_set / load_mesh: sizes in metres, closed, centred, volumes as written
     obj_set = object_sets.load_set("mine", root)
     assert not obj_set.builtin and obj_set.root == root / "mine"
-    assert sorted(s.name for s in obj_set.objects) == sorted(GOOD)
+    assert sorted(s.name for s in obj_set.objects) == sorted(GOOD | SHEETS)
     for spec in obj_set.objects:
-        mesh = object_sets.load_mesh(obj_set, spec)
+        if spec.name in SHEETS:
+            continue
+        mesh = object_sets.load_meshes(obj_set, spec)[1]  # the proxy: the solid
         assert mesh.is_volume, spec.name
         assert np.linalg.norm(mesh.center_mass) < COM_TOLERANCE_M, spec.name
         assert mesh.volume == pytest.approx(volumes[spec.name], rel=IMPORT_RTOL), spec.name
     box = object_sets.load_mesh(obj_set, next(s for s in obj_set.objects if s.name == "box"))
     assert np.allclose(box.extents, BOX_MM * MM, rtol=IMPORT_RTOL)
     two = object_sets.load_mesh(obj_set, next(s for s in obj_set.objects if s.name == "two"))
-    assert two.body_count == 2
+    assert two.body_count == 2  # the surface as it was; its proxy is the union of the pieces
 
     # list_sets
     rows = {name: (count, where) for name, count, where in object_sets.list_sets(root)}
-    assert rows["mine"][0] == len(GOOD)
+    assert rows["mine"][0] == len(GOOD | SHEETS)
     assert rows["parts"][0] == 18 and rows["blocks"][0] == 8
 
 
@@ -550,19 +556,20 @@ def test_broken_manifest(tmp_path) -> None:
     assert rows["broken"][0] == 0 and "BROKEN" in rows["broken"][1]
 
 
-def test_repair_mesh_rejects_and_repairs() -> None:
+def test_repair_rejects_and_repairs() -> None:
     box = _box_mm()
     with pytest.raises(MeshError, match="empty"):
-        mesh_import.repair_mesh(trimesh.Trimesh(), "nothing.obj")
+        repair(trimesh.Trimesh(), "nothing.obj")
     inverted = box.copy()
     inverted.invert()
-    fixed = mesh_import.repair_mesh(inverted, "inverted.obj")
-    assert fixed.volume == pytest.approx(BOX_MM**3)
+    fixed = repair(inverted, "inverted.obj")
+    assert fixed.rung == "clean" and fixed.proxy_is_visual
+    assert fixed.proxy.volume == pytest.approx(BOX_MM**3)
     assert inverted.volume < 0  # repair works on a copy
     # Two pieces, one inside-out: each piece is turned outward, so the volumes add up.
     small = _box_mm(20.0, offset_mm=(50.0, 0.0, 0.0))
     small.invert()
     for pieces in ([box, small], [inverted, _box_mm(20.0, offset_mm=(50.0, 0.0, 0.0))]):
-        fixed = mesh_import.repair_mesh(trimesh.util.concatenate(pieces), "two.obj")
-        assert fixed.body_count == 2 and fixed.is_volume
-        assert fixed.volume == pytest.approx(BOX_MM**3 + 20.0**3)
+        fixed = repair(trimesh.util.concatenate(pieces), "two.obj")
+        assert fixed.proxy.body_count == 2 and fixed.proxy.is_volume
+        assert fixed.proxy.volume == pytest.approx(BOX_MM**3 + 20.0**3)
