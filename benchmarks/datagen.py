@@ -1,14 +1,15 @@
 """Datagen speed and quality: scenes/hour, time per phase, worker scaling, penetration, rest.
 
     .venv/bin/python benchmarks/datagen.py [--scenes 40] [--image-size 1024] [--set parts]
-        [--preset paper] [--vary KEY=VALUE ...] [--model-opt KEY=VALUE ...]
+        [--preset paper] [--vary KEY=VALUE ...] [--model-opt KEY=VALUE ...] [--ray]
         [--out benchmarks/results/datagen_2vcpu_1024.json]
 
 Decomposes the object set through the `objects` stage (cached), then makes the same scenes
 (24-32 objects, seeds 0..N-1) with one worker in this process under each physics setting of
 PHYSICS (the generator before the physics-speed work, and today's defaults), then with a pool of
 two workers under today's defaults, and prints one JSON document: speeds compare only within it.
-`--vary` adds a row of today's defaults with one datagen key changed (one change at a time).
+`--vary` adds a row of today's defaults with one datagen key changed (one change at a time);
+`--ray` makes the two-worker shards again on a local Ray (datagen.executor = "ray").
 For every heap it also measures rest: everything awake, one second more of simulation, the
 largest move and turn of any object, under the rest proof's solver and without noslip.
 Nothing here is asserted: the figures go into the README.
@@ -28,6 +29,7 @@ import json
 import multiprocessing
 import tempfile
 import time
+from collections import Counter
 from dataclasses import replace
 
 import numpy as np
@@ -119,12 +121,13 @@ def bench_one_worker(
     # under plain soft contacts (what the push environment simulates).
     solvers = {"proof_solver": cfg.rest_noslip_iterations, "no_noslip": 0}
     motions: dict[str, list] = {name: [] for name in solvers}
-    stats, wall = [], 0.0
+    stats, wall, reasons = [], 0.0, Counter()
     for shard in shards:
         for index in shard.scene_indices:
             t0 = time.perf_counter()
             record, frame = worker.make_scene(index)
             wall += time.perf_counter() - t0
+            reasons.update(r["reason"] for r in record.rejected_attempts)
             for name, iterations in solvers.items():
                 motions[name].append(_rest_motion(worker, iterations))
             names = {o["instance_id"]: o["name"] for o in record.objects}
@@ -152,6 +155,7 @@ def bench_one_worker(
         },
         "physics_steps_per_scene": round(times["steps"] / n, 1),
         "rejected_attempts": times["rejected"],
+        "rejected_by_reason": dict(sorted(reasons.items())),
         "max_penetration_mm": round(times["max_penetration_m"] * 1000, 3),
         "mean_max_penetration_mm": round(times["mean_penetration_m"] * 1000, 3),
         f"rest_{REST_CHECK_S:g}s": {name: _rest_figures(m) for name, m in motions.items()},
@@ -181,6 +185,32 @@ def _parse(value: str):
     return float(value) if "." in value or "e" in value else int(value)
 
 
+def bench_two_workers_ray(objects_dir: Path, cfg, shards, out: Path) -> dict:
+    """The same shards as bench_two_workers on two Ray actors of a local Ray (the datagen
+    stage's executor), with the time to start Ray apart."""
+    from datagen import ray_executor
+
+    _prepare(out)
+    t0 = time.perf_counter()
+    ray = ray_executor.connect("", 2)
+    start = time.perf_counter() - t0
+    jobs = [(shard, str(out.resolve())) for shard in shards]
+    made = []
+    t0 = time.perf_counter()
+    ray_executor.run_shards(
+        jobs, objects_dir, replace(cfg, executor="ray", workers=2), 0, lambda n, _: made.append(n)
+    )
+    wall = time.perf_counter() - t0  # includes starting the two actors
+    ray.shutdown()
+    n = sum(made)
+    return {
+        "workers": 2,
+        "ray_start_s": round(start, 3),
+        "wall_s": round(wall, 3),
+        "scenes_per_hour": round(n / wall * 3600, 1),
+    }
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scenes", type=int, default=40)
@@ -204,6 +234,9 @@ def main() -> None:
         metavar="KEY=VALUE",
         help="also measure today's defaults with this one datagen key changed (a row each; "
         "tuples as 0.9,0.95)",
+    )
+    parser.add_argument(
+        "--ray", action="store_true", help="also make the two-worker shards on a local Ray"
     )
     args = parser.parse_args()
     opt_name = "today+" + ",".join(args.model_opt)
@@ -232,6 +265,11 @@ def main() -> None:
                 objects_dir, dcfg, shards, Path(tmp) / "opt", model_opt
             )
         two = bench_two_workers(objects_dir, dcfg, shards, Path(tmp) / "two")
+        on_ray = (
+            bench_two_workers_ray(objects_dir, dcfg, shards, Path(tmp) / "ray")
+            if args.ray
+            else None
+        )
     before, today = one["before"], one["today"]
     report = {
         "benchmark": "datagen",
@@ -255,6 +293,11 @@ def main() -> None:
         "two_workers": two,
         "scaling_2_vs_1": round(two["scenes_per_hour"] / today["scenes_per_hour"], 3),
     }
+    if on_ray:
+        report["two_workers_ray"] = on_ray
+        report["ray_overhead_s_per_scene"] = round(
+            (on_ray["wall_s"] - two["wall_s"]) / args.scenes, 4
+        )
     if args.out:
         write_json_atomic(args.out, report)
     print(json.dumps(report, indent=2))

@@ -34,7 +34,17 @@ class DatagenConfig:
     image_size: int = documented(1024, "depth image width and height in pixels")
     min_objects: int = documented(24, "fewest objects dropped into a scene")
     max_objects: int = documented(32, "most objects dropped into a scene")
-    workers: int = documented(0, "scene-generating processes (0: one per CPU core)")
+    workers: int = documented(
+        0, "scene-generating processes (0: one per CPU core; with Ray: the cluster's CPUs)"
+    )
+    executor: Literal["local", "ray"] = documented(
+        "local",
+        "where shards run: local (a process pool on this machine) or ray (Ray tasks on "
+        "datagen.ray_address; the run folder must be on storage every node sees)",
+    )
+    ray_address: str = documented(
+        "", "the Ray cluster to join (empty: RAY_ADDRESS, else a local Ray on this machine)"
+    )
     shard_size: int = documented(50, "scenes per shard (the unit of resume)")
     split_fractions: tuple[float, float, float] = documented(
         (0.8, 0.1, 0.1), "train, val, test fractions of the scenes (deterministic split)"

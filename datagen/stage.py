@@ -4,27 +4,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
-_WORKER = None  # one HeapWorker per pool process
+from datagen.shard_worker import close_worker, init_worker, run_shard
 
-
-def _init_worker(objects_dir: str, cfg, seed: int, in_pool: bool = True) -> None:
-    global _WORKER
-    import signal
-
-    from datagen.generate import HeapWorker
-
-    if in_pool:
-        # Ctrl-C is the parent's to handle: it stops the pool; a worker dying mid-task of a
-        # KeyboardInterrupt would just be replaced by a fresh one.
-        signal.signal(signal.SIGINT, signal.SIG_IGN)
-    _WORKER = HeapWorker.from_objects_run(Path(objects_dir), cfg, seed)
-
-
-def _run_shard(job) -> tuple[int, int, dict]:
-    shard, run_dir = job
-    _WORKER.times = type(_WORKER.times)()
-    _WORKER.run_shard(shard, Path(run_dir))
-    return shard.index, len(shard.scene_indices), _WORKER.times.as_dict()
+# Config keys that say where and on how many processes scenes are made, not what they are.
+RUN_PLACE_KEYS = ("workers", "executor", "ray_address")
 
 
 def run_datagen(ctx) -> None:
@@ -58,10 +41,10 @@ def run_datagen(ctx) -> None:
         )
     n_workers = max(1, min(cfg.workers or os.cpu_count() or 1, len(todo)))
     ctx.log.info(
-        "%d scenes to make in %d shards with %d worker(s)",
+        "%d scenes to make in %d shards %s",
         cfg.scenes - done_scenes,
         len(todo),
-        n_workers,
+        "on Ray" if cfg.executor == "ray" else f"with {n_workers} worker(s)",
     )
 
     totals: dict[str, float] = {}
@@ -90,23 +73,28 @@ def run_datagen(ctx) -> None:
             )
         ctx.report_progress(done_scenes, cfg.scenes, "scenes", force=True)
 
-    jobs = [(shard, str(ctx.run_dir)) for shard in todo]
+    jobs = [(shard, str(Path(ctx.run_dir).resolve())) for shard in todo]
     try:
-        if n_workers == 1:
-            _init_worker(str(objects_dir), cfg, seed, in_pool=False)
+        if cfg.executor == "ray":
+            from datagen import ray_executor
+
+            n_workers = ray_executor.run_shards(jobs, Path(objects_dir), cfg, seed, record)
+            ctx.log.info("made %d shards on %d Ray actors", len(jobs), n_workers)
+        elif n_workers == 1:
+            init_worker(str(objects_dir), cfg, seed, in_pool=False)
             try:
                 for job in jobs:
-                    _, n, times = _run_shard(job)
+                    _, n, times = run_shard(job)
                     record(n, times)
             finally:
-                _WORKER.close()
+                close_worker()
         elif jobs:
             # spawn, not fork: each worker owns its GL context and MuJoCo model.
             ctx_mp = multiprocessing.get_context("spawn")
             with ctx_mp.Pool(
-                n_workers, initializer=_init_worker, initargs=(str(objects_dir), cfg, seed)
+                n_workers, initializer=init_worker, initargs=(str(objects_dir), cfg, seed)
             ) as pool:
-                for _, n, times in pool.imap_unordered(_run_shard, jobs):
+                for _, n, times in pool.imap_unordered(run_shard, jobs):
                     record(n, times)
     finally:
         bar.close()
@@ -116,8 +104,8 @@ def run_datagen(ctx) -> None:
     metadata = {
         "name": f"{cfg.objects}-seed{seed}-{cfg.scenes}",
         "seed": seed,
-        # Without the worker count: it changes how fast, never what (timings_*.json has it).
-        "config": {k: v for k, v in _plain(cfg).items() if k != "workers"},
+        # Without where it ran: that changes how fast, never what (timings_*.json has it).
+        "config": {k: v for k, v in _plain(cfg).items() if k not in RUN_PLACE_KEYS},
         "object_set": {
             "name": cfg.objects,
             "objects_run": str(objects_dir.name),
@@ -138,6 +126,7 @@ def run_datagen(ctx) -> None:
     if made:
         timings = {
             "scenes_made": made,
+            "executor": cfg.executor,
             "workers": n_workers,
             "wall_s": round(wall, 3),
             "scenes_per_hour": round(made / wall * 3600.0, 1),

@@ -147,10 +147,20 @@ class MaskRGConfig:
     )
     threads: int = documented(0, "torch intra-op threads (0: one per CPU core)")
     device: str = documented("auto", "auto (cuda when available, else cpu), cpu, or cuda[:N]")
+    processes: int = documented(
+        1,
+        "data-parallel training processes on this machine (torch DDP: gloo on CPU, NCCL with one "
+        "GPU each on CUDA); each takes batch_size / processes images of every batch",
+    )
 
     def __post_init__(self) -> None:
         if self.epochs < 1 or self.batch_size < 1:
             raise ValueError("epochs and batch_size must be >= 1")
+        if self.processes < 1 or self.batch_size % self.processes:
+            raise ValueError(
+                f"processes must be >= 1 and divide batch_size, got {self.processes} and "
+                f"{self.batch_size}: every process takes an equal share of each batch"
+            )
         if self.lr <= 0 or self.weight_decay < 0 or not 0 <= self.momentum < 1:
             raise ValueError("need lr > 0, weight_decay >= 0 and momentum in [0, 1)")
         if self.warmup_iters < 0 or self.grad_clip_norm < 0 or self.depth_noise_m < 0:

@@ -293,15 +293,19 @@ def collate(batch: Sequence[tuple[torch.Tensor, dict]]) -> tuple[list[torch.Tens
 class EpochBatches(torch.utils.data.Sampler):
     """Batches of SampleKeys: epoch e's order is a permutation drawn from SeedSequence([seed,
     e]); the last incomplete batch is dropped (batch statistics stay comparable). Starting at
-    (epoch, batch) skips what a checkpoint already trained on."""
+    (epoch, batch) skips what a checkpoint already trained on. In a data-parallel run of
+    `world` processes, rank r takes images r, r + world, ... of every batch."""
 
-    def __init__(self, n_images: int, batch_size: int, seed: int, epochs: int) -> None:
+    def __init__(
+        self, n_images: int, batch_size: int, seed: int, epochs: int, rank: int = 0, world: int = 1
+    ) -> None:
         if n_images < batch_size:
             raise DataError(
                 f"the training split has {n_images} images, fewer than one batch of {batch_size}; "
                 "lower maskrg.batch_size or generate more scenes"
             )
         self.n_images, self.batch_size, self.seed, self.epochs = n_images, batch_size, seed, epochs
+        self.rank, self.world = rank, world
         self.start_epoch, self.start_batch = 0, 0
 
     @property
@@ -322,7 +326,7 @@ class EpochBatches(torch.utils.data.Sampler):
             first = self.start_batch if epoch == self.start_epoch else 0
             for b in range(first, self.batches_per_epoch):
                 chunk = order[b * self.batch_size : (b + 1) * self.batch_size]
-                yield [SampleKey(epoch, int(i)) for i in chunk]
+                yield [SampleKey(epoch, int(i)) for i in chunk[self.rank :: self.world]]
 
     def __len__(self) -> int:
         total = self.epochs * self.batches_per_epoch

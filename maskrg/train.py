@@ -7,10 +7,14 @@ A run folder holds
     val_log.jsonl         one line per validation: the 12 COCO segm and bbox stats
     curves.png            loss and validation AP curves (redrawn after each validation)
 
-Resume: the last checkpoint restores model, optimizer, scheduler, iteration and the torch RNG
-(the ROI samplers draw from it); the data order and augmentations depend only on (seed, epoch,
-index), and the logs are cut back to the checkpoint's iteration. So a killed run, resumed,
-continues with exactly the losses an uninterrupted run would have had.
+Resume: the last checkpoint restores model, optimizer, scheduler and iteration; the data order,
+augmentations and ROI samples depend only on (seed, epoch, image) (maskrg.sampling), and the logs
+are cut back to the checkpoint's iteration. So a killed run, resumed, continues with exactly the
+losses an uninterrupted run would have had.
+
+With maskrg.processes = N > 1 the same loop runs on N data-parallel ranks (maskrg.distributed,
+torch DDP): each takes its share of every batch, gradients are averaged, logged losses are the
+mean over ranks, and rank 0 alone validates and writes checkpoints and logs.
 """
 
 from __future__ import annotations
@@ -38,10 +42,19 @@ from maskrg.data import (
     preprocessing_for,
     read_dataset_meta,
 )
+from maskrg.distributed import (
+    Ranks,
+    barrier,
+    mean_over_ranks,
+    rank_device,
+    rank_threads,
+    run_ranks,
+)
 from maskrg.errors import TrainingError
 from maskrg.inference import coco_results, predict
 from maskrg.model import build_model
 from maskrg.plots import plot_training_curves
+from maskrg.sampling import KeyedSamplers
 
 CHECKPOINT_DIR = "checkpoints"
 TRAIN_LOG = "train_log.jsonl"
@@ -83,8 +96,7 @@ def _worker_init(_: int) -> None:
     torch.set_num_threads(1)
 
 
-def _check_finite(losses: dict[str, torch.Tensor], iteration: int, epoch: int) -> None:
-    values = {k: float(v.detach()) for k, v in losses.items()}
+def _check_finite(values: dict[str, float], iteration: int, epoch: int) -> None:
     if not all(math.isfinite(v) for v in values.values()):
         raise TrainingError(
             f"non-finite loss at iteration {iteration} (epoch {epoch}): {values}. Lower "
@@ -129,14 +141,33 @@ def train(
 ) -> TrainResult:
     """Train on the dataset folder's train split, validating on its val split; resume from
     run_dir's last checkpoint when there is one. `stop_after_iters` > 0 returns early after that
-    iteration (tests use it to stand in for a kill)."""
-    run_dir = Path(run_dir)
+    iteration (tests use it to stand in for a kill). cfg.processes > 1 trains data-parallel."""
+    args = (Path(dataset_dir), Path(run_dir), cfg, seed, stop_after_iters)
+    if cfg.processes == 1:
+        return _train(*args, log=log, ranks=Ranks(), progress=progress)
+    backend = "nccl" if resolve_device(cfg.device).type == "cuda" else "gloo"
+    Path(run_dir).mkdir(parents=True, exist_ok=True)
+    return run_ranks(cfg.processes, backend, Path(run_dir), _train, args, log, progress=progress)
+
+
+def _train(
+    dataset_dir: Path,
+    run_dir: Path,
+    cfg: MaskRGConfig,
+    seed: int,
+    stop_after_iters: int,
+    *,
+    log: logging.Logger,
+    ranks: Ranks,
+    progress: Callable[[int, int], None] = lambda done, total: None,
+) -> TrainResult:
+    """The training loop on one rank (the only one when not distributed)."""
     ckpt_dir = run_dir / CHECKPOINT_DIR
     ckpt_dir.mkdir(parents=True, exist_ok=True)
     last_path, best_path = ckpt_dir / "last.pt", ckpt_dir / "best.pt"
-    device = resolve_device(cfg.device)
+    device = rank_device(resolve_device(cfg.device), ranks)
     precision = resolve_precision(cfg.precision, device)
-    set_threads(cfg.threads)
+    set_threads(rank_threads(cfg.threads, ranks))
 
     camera = read_dataset_meta(dataset_dir)["camera"]
     prep = preprocessing_for(
@@ -148,13 +179,16 @@ def train(
     )
     val_set = DepthCocoDataset(dataset_dir, "val", prep, None, seed, cfg.val_max_images)
     native_size = max(train_set.images[0]["height"], train_set.images[0]["width"])
-    sampler = EpochBatches(len(train_set), cfg.batch_size, seed, cfg.epochs)
+    sampler = EpochBatches(
+        len(train_set), cfg.batch_size, seed, cfg.epochs, ranks.rank, ranks.world
+    )
     per_epoch = sampler.batches_per_epoch
     total_iters = cfg.epochs * per_epoch
 
-    torch.manual_seed(seed)  # the initial weights, and the ROI samplers' stream after them
-    model = build_model(cfg.model, native_size).to(device)
-    optimizer = make_optimizer(model, cfg)
+    torch.manual_seed(seed)  # the initial weights: the same on every rank
+    net = build_model(cfg.model, native_size).to(device)
+    samplers = KeyedSamplers(net, seed)
+    optimizer = make_optimizer(net, cfg)
     scheduler = torch.optim.lr_scheduler.LambdaLR(
         optimizer, lambda it: lr_factor(it, cfg, total_iters)
     )
@@ -162,7 +196,7 @@ def train(
     iteration, best = 0, {"metric": "segm AP", "value": -1.0, "iteration": 0}
     if last_path.is_file():
         state = load_checkpoint(last_path, map_location=device)
-        model.load_state_dict(state["model"])
+        net.load_state_dict(state["model"])
         optimizer.load_state_dict(state["optimizer"])
         scheduler.load_state_dict(state["scheduler"])
         iteration, best = state["iteration"], state["best"]
@@ -170,8 +204,9 @@ def train(
         if device.type == "cuda" and state["rng"].get("cuda") is not None:
             torch.cuda.set_rng_state(state["rng"]["cuda"], device)
         log.info("resuming from %s at iteration %d/%d", last_path, iteration, total_iters)
-    for name in (TRAIN_LOG, VAL_LOG):
-        cut_jsonl(run_dir / name, iteration)
+    if ranks.main:
+        for name in (TRAIN_LOG, VAL_LOG):
+            cut_jsonl(run_dir / name, iteration)
     if iteration >= total_iters:
         log.info("training already finished (%d iterations)", iteration)
         return TrainResult(iteration, best["value"], best["iteration"], last_path, best_path)
@@ -181,7 +216,7 @@ def train(
             path,
             {
                 **meta,
-                "model": model.state_dict(),
+                "model": net.state_dict(),
                 "optimizer": optimizer.state_dict(),
                 "scheduler": scheduler.state_dict(),
                 "epoch": iteration // per_epoch,
@@ -210,86 +245,116 @@ def train(
         persistent_workers=False,
     )
     log.info(
-        "training %s (%s, %s) on %d images (%d val), %d iterations of batch %d, from %d",
+        "training %s (%s, %s, rank %d of %d) on %d images (%d val), %d iterations of batch %d, "
+        "from %d",
         cfg.model.backbone,
         device,
         precision,
+        ranks.rank,
+        ranks.world,
         len(train_set),
         len(val_set),
         total_iters,
         cfg.batch_size,
         iteration,
     )
+    model = net
+    if ranks.distributed:
+        ids = [device.index] if device.type == "cuda" else None
+        model = torch.nn.parallel.DistributedDataParallel(net, device_ids=ids)
     model.train()
     window_start, window_images = time.perf_counter(), 0
     for images, targets in loader:
         epoch = iteration // per_epoch
         images = [im.to(device, non_blocking=True) for im in images]
         targets = [{k: v.to(device) for k, v in t.items()} for t in targets]
+        samplers.set_batch(epoch, targets)
         with autocast(device, precision):
             losses = model(images, targets)
         losses = {k: v.float() for k, v in losses.items()}
         total = sum(losses.values())
-        _check_finite(losses, iteration + 1, epoch)
+        # Every rank checks the same (mean) losses, so a non-finite one stops all of them.
+        mean = mean_over_ranks(torch.stack([v.detach() for v in losses.values()]), ranks)
+        logged = dict(zip(losses, mean.tolist(), strict=True))
+        _check_finite(logged, iteration + 1, epoch)
         optimizer.zero_grad(set_to_none=True)
         total.backward()
         if cfg.grad_clip_norm > 0:
-            torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip_norm)
+            torch.nn.utils.clip_grad_norm_(net.parameters(), cfg.grad_clip_norm)
         optimizer.step()
         lr = optimizer.param_groups[0]["lr"]
         scheduler.step()
         iteration += 1
-        window_images += len(images)
+        window_images += len(images) * ranks.world
 
         record = {
             "iteration": iteration,
             "epoch": epoch,
-            "loss": float(total.detach()),
-            **{k: float(v.detach()) for k, v in losses.items()},
+            "loss": sum(logged.values()),
+            **logged,
             "lr": lr,
         }
-        if iteration % cfg.log_every_iters == 0 or iteration == total_iters:
-            elapsed = time.perf_counter() - window_start
-            rate = window_images / max(elapsed, 1e-9)
-            eta_s = (total_iters - iteration) * cfg.batch_size / max(rate, 1e-9)
-            record["images_per_s"] = rate
-            log.info(
-                "iter %d/%d  epoch %d  loss %.4f  lr %.2e  %.2f images/s  ETA %s",
-                iteration,
-                total_iters,
-                epoch,
-                float(total.detach()),
-                lr,
-                rate,
-                _hms(eta_s),
-            )
-            window_start, window_images = time.perf_counter(), 0
-        append_jsonl(run_dir / TRAIN_LOG, record)
-        progress(iteration, total_iters)
+        if ranks.main:
+            if iteration % cfg.log_every_iters == 0 or iteration == total_iters:
+                elapsed = time.perf_counter() - window_start
+                rate = window_images / max(elapsed, 1e-9)
+                eta_s = (total_iters - iteration) * cfg.batch_size / max(rate, 1e-9)
+                record["images_per_s"] = rate
+                log.info(
+                    "iter %d/%d  epoch %d  loss %.4f  lr %.2e  %.2f images/s  ETA %s",
+                    iteration,
+                    total_iters,
+                    epoch,
+                    record["loss"],
+                    lr,
+                    rate,
+                    _hms(eta_s),
+                )
+                window_start, window_images = time.perf_counter(), 0
+            append_jsonl(run_dir / TRAIN_LOG, record)
+            progress(iteration, total_iters)
 
         epoch_end = iteration % per_epoch == 0
         if epoch_end and ((epoch + 1) % cfg.val_every_epochs == 0 or iteration == total_iters):
-            stats = validate(model, val_set, device, precision)
-            append_jsonl(run_dir / VAL_LOG, {"iteration": iteration, "epoch": epoch, **stats})
-            log.info(
-                "validation after epoch %d: segm AP %.3f AR %.3f, bbox AP %.3f",
-                epoch,
-                stats["segm"]["AP"],
-                stats["segm"]["AR100"],
-                stats["bbox"]["AP"],
-            )
-            if stats["segm"]["AP"] > best["value"]:
-                best = {"metric": "segm AP", "value": stats["segm"]["AP"], "iteration": iteration}
-                checkpoint(best_path)
-            plot_training_curves(run_dir / TRAIN_LOG, run_dir / VAL_LOG, run_dir / "curves.png")
+            if ranks.main:
+                ap = _validate(net, val_set, device, precision, run_dir, epoch, iteration, log)
+                if ap > best["value"]:
+                    best = {"metric": "segm AP", "value": ap, "iteration": iteration}
+                    checkpoint(best_path)  # it records the new best
+            barrier(ranks)  # the other ranks wait for rank 0's validation
             window_start = time.perf_counter()  # validation time is not training speed
-        if epoch_end or iteration % cfg.checkpoint_every_iters == 0:
+        if ranks.main and (epoch_end or iteration % cfg.checkpoint_every_iters == 0):
             checkpoint(last_path)
         if stop_after_iters and iteration >= stop_after_iters:
             break
-    if not best_path.is_file():  # no validation ran (stopped early): best is the last
+    if ranks.main and not best_path.is_file():  # no validation ran (stopped early): the last
         checkpoint(best_path)
+    barrier(ranks)
     return TrainResult(iteration, best["value"], best["iteration"], last_path, best_path)
+
+
+def _validate(
+    net: torch.nn.Module,
+    val_set: DepthCocoDataset,
+    device: torch.device,
+    precision: str,
+    run_dir: Path,
+    epoch: int,
+    iteration: int,
+    log: logging.Logger,
+) -> float:
+    """Validate, log the stats and redraw the curves; returns the segm AP."""
+    stats = validate(net, val_set, device, precision)
+    append_jsonl(run_dir / VAL_LOG, {"iteration": iteration, "epoch": epoch, **stats})
+    log.info(
+        "validation after epoch %d: segm AP %.3f AR %.3f, bbox AP %.3f",
+        epoch,
+        stats["segm"]["AP"],
+        stats["segm"]["AR100"],
+        stats["bbox"]["AP"],
+    )
+    plot_training_curves(run_dir / TRAIN_LOG, run_dir / VAL_LOG, run_dir / "curves.png")
+    return stats["segm"]["AP"]
 
 
 def _hms(seconds: float) -> str:

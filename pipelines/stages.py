@@ -104,6 +104,9 @@ def _heap_object_runs(config: Any) -> dict[str, tuple[str, Any]]:
     return runs
 
 
+# Where and on how many processes scenes are made: never what they are.
+DATAGEN_PLACE = ("datagen.workers", "datagen.executor", "datagen.ray_address")
+
 STAGES = StageRegistry(
     [
         Stage(
@@ -120,7 +123,7 @@ STAGES = StageRegistry(
             description="drop heaps, render depth and masks, write a COCO depth dataset",
             upstream=("objects",),
             config_keys=("seed", "datagen"),
-            unfingerprinted=("datagen.workers",),
+            unfingerprinted=DATAGEN_PLACE,
             packages=SIMULATION_PACKAGES,
             entry="datagen.stage:run_datagen",
             upstream_config=_objects_of_datagen,
@@ -131,7 +134,7 @@ STAGES = StageRegistry(
             description="lay the dataset's objects out apart on the table: the scorer's M ceiling",
             upstream=("objects",),
             config_keys=("seed", "datagen", "layouts"),
-            unfingerprinted=("datagen.workers",),
+            unfingerprinted=DATAGEN_PLACE,
             packages=SIMULATION_PACKAGES,
             entry="datagen.layouts_stage:run_layouts",
             upstream_config=_objects_of_datagen,
@@ -170,7 +173,7 @@ STAGES = StageRegistry(
                 "pushdqn.threads",
                 "pushdqn.checkpoint_every",
                 "pushdqn.plot_every",
-                "datagen.workers",
+                *DATAGEN_PLACE,
             ),
             packages=PUSHING_PACKAGES,
             entry="pushdqn.stage:run_train",
@@ -186,7 +189,7 @@ STAGES = StageRegistry(
             unfingerprinted=(
                 "pushdqn_eval.workers",
                 "pushdqn_eval.threads",
-                "datagen.workers",
+                *DATAGEN_PLACE,
             ),
             packages=PUSHING_PACKAGES,
             entry="pushdqn.eval_stage:run_eval",

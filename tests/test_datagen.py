@@ -154,6 +154,25 @@ def test_depth_png_round_trip_within_half_a_unit():
 # --------------------------------------------------------------------------- the stage
 
 
+def kill_after_first_shard(
+    cmd: list[str], shards: Path, log: Path, timeout_s: float = 120.0, **popen
+) -> None:
+    """Run `cmd` and SIGKILL it (its whole process group when popen has start_new_session)
+    as soon as its first shard file exists."""
+    with open(log, "wb") as err:
+        proc = subprocess.Popen(cmd, stdout=err, stderr=err, **popen)
+        deadline = time.monotonic() + timeout_s
+        while not (shards / "shard_00000.json").exists():
+            assert proc.poll() is None, f"the run ended before it was killed:\n{log.read_text()}"
+            assert time.monotonic() < deadline, "no shard finished in time"
+            time.sleep(0.01)
+        if popen.get("start_new_session"):
+            os.killpg(proc.pid, signal.SIGKILL)
+        else:
+            os.kill(proc.pid, signal.SIGKILL)
+        proc.wait()
+
+
 def _config(tmp_path: Path, **datagen):
     overrides = [
         f"run_root={tmp_path / 'runs'}",
@@ -263,17 +282,8 @@ def test_killed_run_resumes_byte_identical(tmp_path):
     runner.run_stage(STAGES, cfg, "objects", echo=lambda _: None)
     cmd = [sys.executable, "-m", "pipelines.cli", "run", "datagen", "--preset", "smoke"]
     cmd += [a for o in overrides for a in ("--set", o)]
-    log = tmp_path / "killed.log"
-    with open(log, "wb") as err:
-        proc = subprocess.Popen(cmd, stdout=err, stderr=err)
-        shards = runner.plan_stage(STAGES, cfg, "datagen")[-1].run_dir / "shards"
-        deadline = time.monotonic() + 120
-        while not (shards / "shard_00000.json").exists():
-            assert proc.poll() is None, f"the run ended before it was killed:\n{log.read_text()}"
-            assert time.monotonic() < deadline, "no shard finished in time"
-            time.sleep(0.01)
-        os.kill(proc.pid, signal.SIGKILL)
-        proc.wait()
+    shards = runner.plan_stage(STAGES, cfg, "datagen")[-1].run_dir / "shards"
+    kill_after_first_shard(cmd, shards, tmp_path / "killed.log")
     planned = runner.plan_stage(STAGES, cfg, "datagen")[-1]
     assert planned.state == "partial"
     assert not (planned.run_dir / writer.DATASET_DIR / "dataset.json").exists()

@@ -55,6 +55,14 @@ def _losses(run_dir: Path) -> list[dict]:
     return [json.loads(line) for line in (run_dir / "train_log.jsonl").read_text().splitlines()]
 
 
+def assert_same_losses(resumed_dir: Path, full_dir: Path, iterations: int) -> None:
+    """A resumed run's log has every iteration once, with the uninterrupted run's exact losses."""
+    resumed, full = _losses(resumed_dir), _losses(full_dir)
+    assert [r["iteration"] for r in resumed] == list(range(1, iterations + 1))
+    for a, b in zip(resumed, full, strict=True):
+        assert a["loss"] == b["loss"], f"iteration {a['iteration']}: {a['loss']} != {b['loss']}"
+
+
 def test_lr_warms_up_linearly_then_stays_or_decays():
     cfg = replace(TINY, warmup_iters=10)
     assert train_mod.lr_factor(0, cfg, 100) == pytest.approx(1e-3)
@@ -112,10 +120,7 @@ def test_stopped_run_resumes_with_the_uninterrupted_losses(maskrg_dataset, unint
     torch.manual_seed(12345)  # whatever the process did since: the checkpoint's RNG wins
     result = train_mod.train(maskrg_dataset, tmp_path, TINY, seed=0, log=LOG)
     assert result.iterations == 8
-    resumed, full = _losses(tmp_path), _losses(uninterrupted)
-    assert [r["iteration"] for r in resumed] == list(range(1, 9))
-    for a, b in zip(resumed, full, strict=True):
-        assert a["loss"] == b["loss"], f"iteration {a['iteration']}: {a['loss']} != {b['loss']}"
+    assert_same_losses(tmp_path, uninterrupted, iterations=8)
 
 
 def test_log_lines_after_the_checkpoint_are_dropped_on_resume(maskrg_dataset, tmp_path):
