@@ -43,7 +43,10 @@ def _load_any(path: Path) -> trimesh.Trimesh:
             [g for g in loaded.dump() if isinstance(g, trimesh.Trimesh)] if loaded.geometry else []
         )
         if not geoms:
-            raise MeshError(f"{path.name}: the file holds no triangle mesh")
+            raise MeshError(
+                f"{path.name}: the file holds no triangle mesh (an empty or failed export?); "
+                "export the object again as a mesh"
+            )
         loaded = trimesh.util.concatenate(geoms)
     if not isinstance(loaded, trimesh.Trimesh):
         raise MeshError(
