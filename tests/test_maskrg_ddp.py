@@ -1,6 +1,6 @@
 """Data-parallel Mask-RG training (maskrg.processes, torch DDP over gloo on CPU): the same ROI
 samples whatever the process, the single-process losses on two processes, rank 0 alone writes,
-and a stopped two-process run resumes to the uninterrupted losses."""
+and a stopped or SIGKILLed two-process run resumes to the uninterrupted losses."""
 
 from __future__ import annotations
 
@@ -14,7 +14,14 @@ from maskrg import train as train_mod
 from maskrg.checkpoint import load_checkpoint
 from maskrg.config import MaskRGConfig
 from maskrg.sampling import KeyedSampler
-from tests.test_maskrg_train import LOG, TINY, _losses, assert_same_losses
+from tests.test_maskrg_train import (
+    LOG,
+    TINY,
+    TINY_OVERRIDES,
+    _losses,
+    assert_same_losses,
+    kill_stage_after_iteration_4,
+)
 
 # fp32: bf16 rounds a batch of one and a batch of two differently.
 SINGLE = replace(TINY, precision="fp32")
@@ -95,3 +102,17 @@ def test_a_stopped_two_process_run_resumes_with_the_uninterrupted_losses(
     result = train_mod.train(maskrg_dataset, tmp_path, TWO, seed=0, log=LOG)
     assert result.iterations == 8
     assert_same_losses(tmp_path, two, iterations=8)
+
+
+def test_a_killed_two_process_stage_resumes_with_the_uninterrupted_losses(
+    maskrg_dataset, two, tmp_path
+):
+    import subprocess
+
+    overrides = TINY_OVERRIDES + ["maskrg.precision=fp32", "maskrg.processes=2"]
+    run_dir, cmd, env = kill_stage_after_iteration_4(maskrg_dataset, overrides, tmp_path)
+    assert load_checkpoint(run_dir / "checkpoints" / "last.pt")["iteration"] == 3
+    done = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=600)
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert "resuming from" in done.stdout + done.stderr
+    assert_same_losses(run_dir, two, iterations=8)

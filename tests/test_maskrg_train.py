@@ -218,6 +218,26 @@ def test_tiny_overrides_are_the_tiny_config():
 def test_stage_killed_after_a_checkpoint_resumes_exactly_and_then_is_cached(
     maskrg_dataset, uninterrupted, tmp_path
 ):
+    import subprocess
+
+    run_dir, cmd, env = kill_stage_after_iteration_4(maskrg_dataset, TINY_OVERRIDES, tmp_path)
+    assert load_checkpoint(run_dir / "checkpoints" / "last.pt")["iteration"] == 3
+
+    done = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=600)
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert "resuming from" in done.stdout + done.stderr
+    assert_same_losses(run_dir, uninterrupted, iterations=8)
+
+    again = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=120)
+    assert again.returncode == 0 and "skip train-maskrg" in again.stdout + again.stderr
+
+
+def kill_stage_after_iteration_4(
+    maskrg_dataset: Path, overrides: list[str], tmp_path: Path
+) -> tuple[Path, list[str], dict]:
+    """`pipelines run train-maskrg` (smoke preset, `overrides`) SIGKILLed with every process it
+    started once iteration 4 is logged: the iteration-3 checkpoint is on disk, 4 is not saved.
+    Returns (its run folder, the command, its environment)."""
     import os
     import signal
     import subprocess
@@ -227,34 +247,26 @@ def test_stage_killed_after_a_checkpoint_resumes_exactly_and_then_is_cached(
     from conftest import maskrg_dataset_overrides
 
     root = maskrg_dataset.parents[3]  # <root>/runs/datagen/<fp>/dataset
-    sets = [a for o in maskrg_dataset_overrides(root) + TINY_OVERRIDES for a in ("--set", o)]
+    sets = [a for o in maskrg_dataset_overrides(root) + overrides for a in ("--set", o)]
     cmd = [sys.executable, "-m", "pipelines.cli", "run", "train-maskrg", "--preset", "smoke", *sets]
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     out = (tmp_path / "first.log").open("w")  # a file, not a pipe nobody reads while it runs
-    proc = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT, env=env)
+    proc = subprocess.Popen(
+        cmd, stdout=out, stderr=subprocess.STDOUT, env=env, start_new_session=True
+    )
     run_dirs = root / "runs" / "train-maskrg"
+    before = set(run_dirs.glob("*")) if run_dirs.is_dir() else set()
     deadline = time.monotonic() + 300
-    # Kill once iteration 4 is logged: the iteration-3 checkpoint is on disk, 4 is not saved.
     while time.monotonic() < deadline and proc.poll() is None:
-        logs = list(run_dirs.glob("*/train_log.jsonl"))
-        if logs and len(logs[0].read_text().splitlines()) >= 4:
+        logs = [p / "train_log.jsonl" for p in set(run_dirs.glob("*")) - before]
+        if any(log.is_file() and len(log.read_text().splitlines()) >= 4 for log in logs):
             break
         time.sleep(0.05)
     assert proc.poll() is None, (tmp_path / "first.log").read_text()
-    proc.send_signal(signal.SIGKILL)
+    os.killpg(proc.pid, signal.SIGKILL)  # the stage and, when data-parallel, its other ranks
     proc.wait()
-    (run_dir,) = [p for p in run_dirs.iterdir() if p.is_dir()]
-    assert load_checkpoint(run_dir / "checkpoints" / "last.pt")["iteration"] == 3
-
-    done = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=600)
-    assert done.returncode == 0, done.stdout + done.stderr
-    assert "resuming from" in done.stdout + done.stderr
-    resumed, full = _losses(run_dir), _losses(uninterrupted)
-    assert [r["iteration"] for r in resumed] == list(range(1, 9))
-    assert [r["loss"] for r in resumed] == [r["loss"] for r in full]
-
-    again = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=120)
-    assert again.returncode == 0 and "skip train-maskrg" in again.stdout + again.stderr
+    (run_dir,) = [p for p in set(run_dirs.iterdir()) - before if p.is_dir()]
+    return run_dir, cmd, env
 
 
 def test_a_one_pixel_object_gives_a_finite_box_loss_under_bf16():
