@@ -12,6 +12,8 @@ scenes/hour per shard (from the shard files' times, in the order they finished),
 (from the stage's log), `pipelines validate` time, the time and memory for pycocotools and
 faster-coco-eval to load the train split, disk size by part, rejections by reason and the
 distributions of objects per scene and visible fractions (from stats.json). Linux only (/proc).
+`--report-only` recomputes those figures for a finished run without running anything (no
+session is added).
 """
 
 from __future__ import annotations
@@ -152,21 +154,45 @@ def _size_mib(path: Path) -> float:
     return round(sum(p.stat().st_size for p in files) / 2**20, 1)
 
 
-def shard_rates(run_dir: Path, shard_size: int) -> list[dict]:
-    """Scenes/hour per shard, in the order the shards finished (from their files' mtimes); a
-    gap longer than an hour is an interruption, not a slow shard, and starts a new segment."""
-    times = sorted(p.stat().st_mtime for p in (run_dir / "shards").glob("shard_*.json"))
-    rows = []
-    for i in range(1, len(times)):
-        gap = times[i] - times[i - 1]
-        rows.append({"shard": i, "seconds": round(gap, 1), "resumed_before": gap > 3600})
-    for row in rows:
-        row["scenes_per_hour"] = (
-            None
-            if row["resumed_before"]
-            else round(shard_size / max(row["seconds"], 1e-6) * 3600, 1)
-        )
+def shard_times(run_dir: Path) -> list[float]:
+    """When each shard finished (its file's mtime), in order."""
+    return sorted(p.stat().st_mtime for p in (run_dir / "shards").glob("shard_*.json"))
+
+
+def shard_rates(run_dir: Path, shard_size: int, window: int = 10) -> list[dict]:
+    """Scenes/hour over each run of `window` consecutive finished shards (in the order they
+    finished), so that shards finishing together on several workers do not read as
+    instantaneous; a gap longer than an hour is an interruption and starts a new segment."""
+    times = shard_times(run_dir)
+    rows, start = [], 0
+    for i in range(1, len(times) + 1):
+        interrupted = i < len(times) and times[i] - times[i - 1] > 3600
+        if i - start == window or interrupted or i == len(times):
+            n = i - start
+            span = times[i - 1] - times[start - 1] if start > 0 else None
+            if span and n:
+                rows.append(
+                    {
+                        "shards": [start, i - 1],
+                        "seconds": round(span, 1),
+                        "scenes_per_hour": round(n * shard_size / span * 3600, 1),
+                    }
+                )
+            start = i
+            if interrupted:
+                rows.append({"interrupted_after_shard": i - 1})
     return rows
+
+
+def rates_by_tenth(run_dir: Path, shard_size: int) -> list[float]:
+    """Scenes/hour in each tenth of the run's shards (in finishing order), from the end of the
+    tenth before (the first tenth starts at the first shard)."""
+    times = shard_times(run_dir)
+    cuts = [round(k * (len(times) - 1) / 10) for k in range(11)]
+    return [
+        round((b - a) * shard_size / max(times[b] - times[a], 1e-9) * 3600, 1)
+        for a, b in zip(cuts[:-1], cuts[1:], strict=True)
+    ]
 
 
 def merge_and_validate_seconds(run_dir: Path) -> float | None:
@@ -186,19 +212,12 @@ def finished_dataset(run_dir: Path, shard_size: int) -> dict:
     dataset = run_dir / "dataset"
     train = dataset / "annotations" / "train.json"
     stats = json.loads((dataset / "stats.json").read_text())
-    rates = [r["scenes_per_hour"] for r in shard_rates(run_dir, shard_size) if r["scenes_per_hour"]]
     validate = _timed_subprocess(
         f"from pipelines.cli import main\nrc = main(['validate', {str(dataset)!r}])"
     )
     return {
-        "shards": shard_rates(run_dir, shard_size),
-        "scenes_per_hour_by_tenth_of_the_run": [
-            round(sum(chunk) / len(chunk), 1)
-            for chunk in (
-                rates[i * len(rates) // 10 : (i + 1) * len(rates) // 10] for i in range(10)
-            )
-            if chunk
-        ],
+        "scenes_per_hour_per_10_shards": shard_rates(run_dir, shard_size),
+        "scenes_per_hour_by_tenth_of_the_run": rates_by_tenth(run_dir, shard_size),
         "merge_and_validate_s_from_log": merge_and_validate_seconds(run_dir),
         "validate": validate,
         "load_train_pycocotools": _timed_subprocess(
@@ -243,6 +262,11 @@ def main() -> None:
         "--out", type=Path, default=Path("benchmarks/results/datagen_paper_full.json")
     )
     parser.add_argument("--log", type=Path, default=Path("datagen_full.log"))
+    parser.add_argument(
+        "--report-only",
+        action="store_true",
+        help="recompute the finished dataset's figures in --out without running (no session)",
+    )
     args = parser.parse_args()
 
     from pipelines import config as config_mod
@@ -252,8 +276,15 @@ def main() -> None:
     cfg = config_mod.load_config(args.preset, overrides=args.set)
     run_dir = runner.plan_stage(STAGES, cfg, "datagen")[-1].run_dir
     report = json.loads(args.out.read_text()) if args.out.is_file() else {}
+    if args.report_only and report.get("run_dir"):
+        run_dir = Path(report["run_dir"])  # the run it describes, whatever the code is now
     if report.get("run_dir") not in (None, str(run_dir)):
         sys.exit(f"{args.out} describes another run ({report['run_dir']}): pass another --out")
+    if args.report_only:  # the run's machine and sessions stay as they were
+        report["dataset"] = finished_dataset(run_dir, cfg.datagen.shard_size)
+        write_json_atomic(args.out, report)
+        print(json.dumps(report["dataset"], indent=1)[:4000])
+        return
     report.update(
         benchmark="datagen_full",
         preset=args.preset,
