@@ -104,8 +104,8 @@ def _closed_whole(mesh: trimesh.Trimesh) -> tuple[trimesh.Trimesh, list[str]]:
     trimesh.repair.fix_normals(mesh, multibody=True)
     pieces = mesh.split(only_watertight=False)
     if len(pieces) > 1:
-        union, steps = _united(pieces, [f"united {len(pieces)} closed pieces"])
-        if len(steps) > 1:  # they overlap: the union is the solid
+        union, steps, overlapping = _united(pieces, [f"united {len(pieces)} closed pieces"])
+        if overlapping:  # the union is the solid; apart, the pieces are their own proxy
             return union, steps
     if not mesh.is_volume or mesh.volume <= 0:
         raise _NotClosed(f"the closed surface encloses no volume ({mesh.volume:.3g})")
@@ -134,11 +134,17 @@ def _closed_pieces(mesh: trimesh.Trimesh) -> tuple[trimesh.Trimesh, list[str]]:
             raise _NotClosed(f"piece {k} could be neither hulled nor closed")
         closed.append(capped)
         steps.append(f"piece {k}: open, {holes} hole(s) closed")
-    return _united(closed, steps + [f"united {len(closed)} pieces"] if len(closed) > 1 else steps)
+    proxy, steps, _ = _united(
+        closed, steps + [f"united {len(closed)} pieces"] if len(closed) > 1 else steps
+    )
+    return proxy, steps
 
 
-def _united(pieces: list[trimesh.Trimesh], steps: list[str]) -> tuple[trimesh.Trimesh, list[str]]:
-    """One closed mesh of overlapping closed pieces (manifold3d union: overlaps count once)."""
+def _united(
+    pieces: list[trimesh.Trimesh], steps: list[str]
+) -> tuple[trimesh.Trimesh, list[str], bool]:
+    """One closed mesh of closed pieces (manifold3d union: overlaps count once), the steps, and
+    whether any pieces overlapped."""
     import manifold3d
 
     solids = []
@@ -160,9 +166,10 @@ def _united(pieces: list[trimesh.Trimesh], steps: list[str]) -> tuple[trimesh.Tr
     if not proxy.is_volume or proxy.volume <= 0:
         raise _NotClosed("the united pieces enclose no volume")
     summed = sum(abs(p.volume) for p in pieces)
-    if proxy.volume < 0.999 * summed:
+    overlapping = proxy.volume < 0.999 * summed
+    if overlapping:
         steps = steps + [f"overlaps counted once: {proxy.volume / summed:.3f} of the pieces' sum"]
-    return proxy, steps
+    return proxy, steps, overlapping
 
 
 def close_holes(mesh: trimesh.Trimesh) -> tuple[trimesh.Trimesh, int]:

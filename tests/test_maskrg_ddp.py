@@ -20,7 +20,7 @@ from tests.test_maskrg_train import (
     TINY_OVERRIDES,
     _losses,
     assert_same_losses,
-    kill_stage_after_iteration_4,
+    kill_and_resume_stage,
 )
 
 # fp32: bf16 rounds a batch of one and a batch of two differently.
@@ -107,12 +107,5 @@ def test_a_stopped_two_process_run_resumes_with_the_uninterrupted_losses(
 def test_a_killed_two_process_stage_resumes_with_the_uninterrupted_losses(
     maskrg_dataset, two, tmp_path
 ):
-    import subprocess
-
     overrides = TINY_OVERRIDES + ["maskrg.precision=fp32", "maskrg.processes=2"]
-    run_dir, cmd, env = kill_stage_after_iteration_4(maskrg_dataset, overrides, tmp_path)
-    assert load_checkpoint(run_dir / "checkpoints" / "last.pt")["iteration"] == 3
-    done = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=600)
-    assert done.returncode == 0, done.stdout + done.stderr
-    assert "resuming from" in done.stdout + done.stderr
-    assert_same_losses(run_dir, two, iterations=8)
+    kill_and_resume_stage(maskrg_dataset, overrides, tmp_path, two)

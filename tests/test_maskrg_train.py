@@ -220,16 +220,26 @@ def test_stage_killed_after_a_checkpoint_resumes_exactly_and_then_is_cached(
 ):
     import subprocess
 
-    run_dir, cmd, env = kill_stage_after_iteration_4(maskrg_dataset, TINY_OVERRIDES, tmp_path)
-    assert load_checkpoint(run_dir / "checkpoints" / "last.pt")["iteration"] == 3
+    cmd, env = kill_and_resume_stage(maskrg_dataset, TINY_OVERRIDES, tmp_path, uninterrupted)
+    again = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=120)
+    assert again.returncode == 0 and "skip train-maskrg" in again.stdout + again.stderr
 
+
+def kill_and_resume_stage(
+    maskrg_dataset: Path, overrides: list[str], tmp_path: Path, uninterrupted: Path
+) -> tuple[list[str], dict]:
+    """Kill the stage after iteration 4 (kill_stage_after_iteration_4), run it again, and check
+    that it resumed from the iteration-3 checkpoint to `uninterrupted`'s exact losses. Returns
+    the command and its environment."""
+    import subprocess
+
+    run_dir, cmd, env = kill_stage_after_iteration_4(maskrg_dataset, overrides, tmp_path)
+    assert load_checkpoint(run_dir / "checkpoints" / "last.pt")["iteration"] == 3
     done = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=600)
     assert done.returncode == 0, done.stdout + done.stderr
     assert "resuming from" in done.stdout + done.stderr
     assert_same_losses(run_dir, uninterrupted, iterations=8)
-
-    again = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=120)
-    assert again.returncode == 0 and "skip train-maskrg" in again.stdout + again.stderr
+    return cmd, env
 
 
 def kill_stage_after_iteration_4(
