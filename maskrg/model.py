@@ -88,6 +88,17 @@ def _first_conv_in_float32(backbone: nn.Module) -> None:
         body["0"][0] = Float32Conv(body["0"][0])
 
 
+def mask_sampling_ratio(mask_roi_size: int) -> int:
+    """Bilinear samples per bin side of the mask head's RoIAlign.
+
+    torchvision's 14x14 window takes 2x2 samples per bin, 28x28 feature samples per side. A finer
+    window keeps that density with fewer samples per bin: at 28 one sample per bin reads the same
+    points' worth of features, and RoIAlign's backward pass (single-threaded on the CPU, the
+    largest cost of a training step at 28) does a quarter of the work.
+    """
+    return max(1, round(28 / mask_roi_size))
+
+
 def build_model(cfg: ModelConfig, native_size: int) -> MaskRCNN:
     """A Mask R-CNN for `cfg` whose transform resizes images to cfg.image_size (0: no resizing,
     images are seen at the dataset's `native_size`; torchvision's default would upscale
@@ -120,7 +131,9 @@ def build_model(cfg: ModelConfig, native_size: int) -> MaskRCNN:
         rpn_batch_size_per_image=cfg.rpn_batch_size_per_image,
         box_roi_pool=MultiScaleRoIAlign(list(FEATURE_MAPS), output_size=7, sampling_ratio=2),
         mask_roi_pool=MultiScaleRoIAlign(
-            list(FEATURE_MAPS), output_size=cfg.mask_roi_size, sampling_ratio=2
+            list(FEATURE_MAPS),
+            output_size=cfg.mask_roi_size,
+            sampling_ratio=mask_sampling_ratio(cfg.mask_roi_size),
         ),
         mask_head=MaskRCNNHeads(
             backbone.out_channels, [cfg.mask_head_channels] * cfg.mask_head_layers, 1

@@ -100,6 +100,8 @@ def test_the_mask_head_predicts_masks_twice_its_window_and_trains_on_them(roi_si
     }
     losses = model([torch.randn(3, 96, 96)], [target])
     assert sides == [2 * roi_size]
+    # Either window reads the same 28x28 bilinear samples of the features per detection.
+    assert model.roi_heads.mask_roi_pool.sampling_ratio * roi_size == 28
     assert torch.isfinite(losses["loss_mask"]) and losses["loss_mask"] > 0
     losses["loss_mask"].backward()
     grads = [p.grad for p in model.roi_heads.mask_head.parameters() if p.grad is not None]
