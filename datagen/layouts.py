@@ -99,14 +99,22 @@ class LayoutWorker(HeapWorker):
         return grid_capacity(largest, self.cfg.workspace_size_m, self.layouts.gap_m)
 
     def plan(self, seed: int, heaps: int) -> tuple[PlannedLayout, ...]:
-        """Every layout of `heaps` heaps, in scene-index order: heap h's objects dealt round
-        the fewest layouts the grid holds."""
-        cap = self.capacity()
-        planned = []
+        """Every layout of `heaps` random heaps, drawn as dataset scenes draw theirs."""
+        drawn = []
         for heap in range(heaps):
             rng = layout_rng(seed, heap)
             n = int(rng.integers(self.cfg.min_objects, self.cfg.max_objects + 1))
-            instances = physics.choose_instances(self.scene, n, rng)
+            drawn.append(physics.choose_instances(self.scene, n, rng))
+        return self.plan_heaps(drawn)
+
+    def plan_heaps(self, heaps: Sequence[Sequence[int]]) -> tuple[PlannedLayout, ...]:
+        """Every layout of the given heaps (instance indices of this worker's scene, e.g. of a
+        benchmark heap file), in scene-index order: heap h's objects dealt round the fewest
+        layouts the grid holds."""
+        cap = self.capacity()
+        planned = []
+        for heap, instances in enumerate(heaps):
+            n = len(instances)
             parts = -(-n // cap)
             planned += [PlannedLayout(heap, p, n, tuple(instances[p::parts])) for p in range(parts)]
         self.planned = tuple(planned)

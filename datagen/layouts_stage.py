@@ -22,60 +22,69 @@ HEAPS_FILE = "layout_heaps.json"  # scene index -> heap, part, objects in the he
 def run_layouts(ctx) -> None:
     """`layouts`: make cfg.layouts.count layouts with the datagen settings (camera, physics,
     objects per scene), write them as one shard, merge and validate."""
-    from datagen import writer
-    from datagen.errors import DatasetError
     from datagen.layouts import LayoutWorker
     from datagen.objects import load_assets
-    from datagen.sim import camera_of
 
     layouts = ctx.config.layouts
-    seed = ctx.config.seed
     objects_dir = Path(ctx.upstream["objects"])
-    dataset_dir = ctx.run_dir / writer.DATASET_DIR
-    worker = LayoutWorker(load_assets(objects_dir), ctx.config.datagen, seed)
+    worker = LayoutWorker(load_assets(objects_dir), ctx.config.datagen, ctx.config.seed)
     worker.layouts = layouts
     try:
-        planned = worker.plan(seed, layouts.count)
-        cfg = dataclasses.replace(
-            ctx.config.datagen, scenes=len(planned), split_fractions=SPLIT_FRACTIONS
-        )
-        worker.cfg = cfg
-        for sub in ("depth", "scenes", "annotations") + (("rgb",) if cfg.write_rgb else ()):
-            (dataset_dir / sub).mkdir(parents=True, exist_ok=True)
-        (shard,) = writer.plan_shards(len(planned), len(planned))
-        if writer.read_shard(ctx.run_dir, shard) is None:
-            ctx.log.info(
-                "laying out the objects of %d heaps of set '%s' apart: %d layouts of at most %d",
-                layouts.count,
-                cfg.objects,
-                len(planned),
-                worker.capacity(),
-            )
-            worker.run_shard(shard, ctx.run_dir)
+        worker.plan(ctx.config.seed, layouts.count)
+        name = f"{ctx.config.datagen.objects}-layouts-seed{ctx.config.seed}-{layouts.count}"
+        write_layouts(worker, ctx.run_dir, name, objects_dir.name, ctx.log)
     finally:
         worker.close()
+
+
+def write_layouts(worker, run_dir: Path, name: str, objects_run: str, log) -> dict:
+    """Make the layouts `worker` planned (LayoutWorker.plan or plan_heaps) into the dataset
+    folder run_dir/dataset, as one shard (kept: a rerun only merges), with layout_heaps.json;
+    merge and validate it. Returns dataset.json's content."""
+    from datagen import writer
+    from datagen.errors import DatasetError
+    from datagen.sim import camera_of
+
+    planned, seed = worker.planned, worker.seed
+    cfg = dataclasses.replace(worker.cfg, scenes=len(planned), split_fractions=SPLIT_FRACTIONS)
+    worker.cfg = cfg
+    dataset_dir = Path(run_dir) / writer.DATASET_DIR
+    for sub in ("depth", "scenes", "annotations") + (("rgb",) if cfg.write_rgb else ()):
+        (dataset_dir / sub).mkdir(parents=True, exist_ok=True)
+    (shard,) = writer.plan_shards(len(planned), len(planned))
+    if writer.read_shard(run_dir, shard) is None:
+        log.info(
+            "laying out the objects of %d heaps of set '%s' apart: %d layouts of at most %d",
+            len({p.heap for p in planned}),
+            cfg.objects,
+            len(planned),
+            worker.capacity(),
+        )
+        worker.run_shard(shard, run_dir)
     heaps = [
         {"scene_index": i, "heap": p.heap, "part": p.part, "heap_objects": p.heap_objects}
         for i, p in enumerate(planned)
     ]
-    write_json_atomic(dataset_dir / HEAPS_FILE, {"heaps": layouts.count, "layouts": heaps})
+    n_heaps = len({p.heap for p in planned})
+    write_json_atomic(dataset_dir / HEAPS_FILE, {"heaps": n_heaps, "layouts": heaps})
     metadata = {
-        "name": f"{cfg.objects}-layouts-seed{seed}-{layouts.count}",
+        "name": name,
         "seed": seed,
         "kind": "singulated layouts (datagen.layouts): the M ceiling of eval-maskrg",
         "config": _plain(cfg),
-        "layouts": _plain(layouts),
-        "object_set": {"name": cfg.objects, "objects_run": objects_dir.name},
+        "layouts": _plain(worker.layouts),
+        "object_set": {"name": cfg.objects, "objects_run": objects_run},
         "camera": camera_of(cfg).to_json(),
         "depth_scale_m": cfg.depth_scale_m,
         "depth_encoding": "uint16 PNG, metres = value * depth_scale_m, 0 = no return",
         "toolkit_version": importlib.metadata.version("push-to-see"),
     }
-    dataset = writer.finalize_dataset(dataset_dir, ctx.run_dir, [shard], seed, metadata)
+    dataset = writer.finalize_dataset(dataset_dir, run_dir, [shard], seed, metadata)
     report = writer.validate_dataset(dataset_dir)
     if not report.ok:
         raise DatasetError(report.summary())
-    ctx.log.info("layouts: %s (%s)", dataset_dir, dataset["counts"])
+    log.info("layouts: %s (%s)", dataset_dir, dataset["counts"])
+    return dataset
 
 
 def _plain(cfg) -> dict:

@@ -51,10 +51,12 @@ def evaluate(
     log: logging.Logger,
     progress: Callable[[int, int], None] = lambda done, total: None,
     identity: Mapping[str, Any] | None = None,
+    ceilings: Mapping[str, dict] | None = None,
 ) -> dict:
     """Run (or resume) the benchmark into out_dir and write its report; returns the summary.
     `identity` (what the episodes depend on: scorer, checkpoints, heaps, settings) is kept in
-    benchmark.json; resuming into a folder made with another identity is refused."""
+    benchmark.json; resuming into a folder made with another identity is refused. `ceilings`
+    (cell -> pushdqn.eval_ceiling's entry) go into the summary and beside each cell's table."""
     from pushdqn import metrics
 
     out_dir = Path(out_dir)
@@ -75,6 +77,8 @@ def evaluate(
     records = collect(jobs, copies, out_dir)
     write_text_atomic(out_dir / "episodes.jsonl", "".join(json.dumps(r) + "\n" for r in records))
     summary = metrics.summarize(records)
+    if ceilings:
+        summary["ceilings"] = dict(ceilings)
     write_json(out_dir / "summary.json", summary)
     write_report(summary, policies, cfg.figure_cell, out_dir)
     return summary
@@ -137,7 +141,7 @@ def run_benchmark(
         device=cfg.device,
     )
     # What the episodes depend on; resuming into a folder made with other values is refused.
-    speed_only = {"workers", "threads", "recordings"}
+    speed_only = {"workers", "threads", "recordings", "ceiling"}
     identity = {
         "pushdqn_eval": {k: v for k, v in dataclasses.asdict(cfg).items() if k not in speed_only},
         "datagen": {k: v for k, v in dataclasses.asdict(config.datagen).items() if k != "workers"},
@@ -147,4 +151,10 @@ def run_benchmark(
         "heaps": heap_input_hashes(cfg),
         "objects": {name: Path(d).name for name, d in sorted(objects_dirs.items())},
     }
-    return evaluate(cfg, policies, factory, out_dir, config.seed, log, progress, identity)
+    check_identity(out_dir, {"seed": config.seed, **identity})  # before the ceiling's layouts
+    ceilings = None
+    if cfg.ceiling:
+        from pushdqn.eval_ceiling import measure_cell_ceilings
+
+        ceilings = measure_cell_ceilings(config, objects_dirs, scorer_checkpoint, out_dir, log)
+    return evaluate(cfg, policies, factory, out_dir, config.seed, log, progress, identity, ceilings)

@@ -68,6 +68,11 @@ class PushDQNEvalConfig:
     strip_pushes: tuple[int, ...] = documented(
         (0, 5, 10, 20, 30), "pushes shown in the Fig. 4 strip (episode 0 of each policy)"
     )
+    ceiling: bool = documented(
+        True,
+        "measure each cell's M ceiling: its heaps' objects laid out apart, scored at its "
+        "thresholds (pushdqn.eval_ceiling), printed beside its table",
+    )
     workers: int = documented(2, "episodes run in parallel processes (1: in this process)")
     threads: int = documented(0, "torch threads per worker (0: the CPU cores shared among workers)")
     device: str = documented("auto", "auto, cpu or cuda[:N] (scorer and Q-network)")

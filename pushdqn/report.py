@@ -114,8 +114,33 @@ def render_table_md(summary: dict) -> str:
             )
         if cell not in PAPER_TABLE1:
             lines += ["", "The paper's figures for this cell are not in our notes."]
+        lines += _ceiling_lines(summary.get("ceilings", {}).get(cell))
         lines += _sweep_lines(summary["cells"][cell])
     return "\n".join(lines) + "\n"
+
+
+def _ceiling_lines(ceiling: dict | None, most_missed: int = 4) -> list[str]:
+    """The cell's M ceiling (pushdqn.eval_ceiling) as one paragraph."""
+    if not ceiling:
+        return []
+    shares = ", ".join(f"{100 * v:.0f} % above {t}" for t, v in ceiling["share_above"].items())
+    missed = [
+        f"{name} {m['missed']}/{m['objects']}"
+        for name, m in ceiling["missed_by_type"].items()
+        if m["missed"]
+    ][:most_missed]
+    return [
+        "",
+        f"M ceiling (no policy can do better with this scorer): the cell's {ceiling['heaps']} "
+        f"heaps laid out apart ({ceiling['layouts']} layouts) score mean M "
+        f"{ceiling['mean_M']:.3f}, least {ceiling['min_M']:.3f}; {shares}, "
+        f"{100 * ceiling['share_above_success']:.0f} % above the success threshold. "
+        + (
+            f"Objects lying alone missed most often: {', '.join(missed)}."
+            if missed
+            else "No object lying alone was missed."
+        ),
+    ]
 
 
 def _sweep_lines(by_policy: dict) -> list[str]:
@@ -144,7 +169,11 @@ def write_table(summary: dict, out_dir: Path) -> None:
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     write_text_atomic(out_dir / "table1.md", render_table_md(summary))
-    payload = {"ours": table_rows(summary), "paper": PAPER_TABLE1}
+    payload = {
+        "ours": table_rows(summary),
+        "ceilings": summary.get("ceilings", {}),
+        "paper": PAPER_TABLE1,
+    }
     write_text_atomic(out_dir / "table1.json", json.dumps(payload, indent=2) + "\n")
 
 

@@ -371,10 +371,30 @@ def test_the_cli_evaluates_a_policy_with_a_real_scorer_and_resumes(heaps_dir, tm
     table = (out / "table1.md").read_text()
     assert "## Task 2, Condition 3 (mask threshold 0.85, success 0.90)" in table
     assert "| Random |" in table and (out / "fig4_strip.png").is_file()
+    # The cell's M ceiling: the task's own heaps laid out apart, scored at its thresholds.
+    assert "M ceiling (no policy can do better with this scorer)" in table
+    ceiling = json.loads((out / "summary.json").read_text())["ceilings"]["task2:3"]
+    assert ceiling["heaps"] == 2 and ceiling["threshold"] == CONDITIONS[3][0]
+    layouts = out / "ceiling" / "task2" / "dataset"
+    laid_out = sorted(
+        o["body"] for f in (layouts / "scenes").glob("*.json") for o in _scene_objects(f)
+    )
+    in_heaps = sorted(
+        o["body"]
+        for f in (heaps_dir / "task2").glob("heap_*.json")
+        for o in json.loads(f.read_text())["objects"]
+    )
+    assert laid_out == in_heaps
+    made = {f.name: f.stat().st_mtime_ns for f in (layouts / "depth").iterdir()}
     first = (out / "episodes.jsonl").read_text()
     assert cli.main(argv) == 0  # everything on disk: nothing reruns, the same records
     assert (out / "episodes.jsonl").read_text() == first
+    assert {f.name: f.stat().st_mtime_ns for f in (layouts / "depth").iterdir()} == made
     assert cli.main([*argv, "--set", "seed=5"]) == cli.EXIT_EXPECTED_ERROR  # another benchmark
+
+
+def _scene_objects(scene_file: Path) -> list[dict]:
+    return json.loads(scene_file.read_text())["objects"]
 
 
 def test_play_scores_as_the_benchmark_does(heaps_dir, tmp_path, monkeypatch):
