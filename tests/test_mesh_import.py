@@ -224,3 +224,36 @@ def test_an_imported_open_surface_decomposes_from_its_proxy_and_renders(tmp_path
     assert "of the proxy" in object_sheet._cell_title(asset, 0.04)
     sheet = object_sheet.contact_sheet([asset], tmp_path / "sheet.png")
     assert sheet.stat().st_size > 1000
+
+
+def test_freezing_an_imported_set_keeps_its_surface_and_its_proxy_exactly(tmp_path):
+    from datagen.frozen import freeze_set
+
+    src = tmp_path / "src"
+    src.mkdir()
+    bowl = trimesh.creation.icosphere(3, 20.0)
+    trimesh.Trimesh(bowl.vertices, bowl.faces[bowl.triangles_center[:, 2] < -5.0]).export(
+        src / "cap.ply"
+    )
+    _box().export(src / "box.stl")  # closed: no proxy
+    _import(src, tmp_path, scale=MM)
+    imported = object_sets.load_set("foreign", tmp_path / "objects")
+    freeze_set(imported, tmp_path / "frozen", "frozen-foreign", {"manifold3d": "x"})
+    frozen = object_sets.load_set("frozen-foreign", tmp_path / "frozen")
+    by_name = {s.name: s for s in frozen.objects}
+    assert bool(by_name["cap"].proxy) and not by_name["box"].proxy
+    for spec in imported.objects:
+        (mesh, proxy), (f_mesh, f_proxy) = (
+            object_sets.load_meshes(imported, spec),
+            object_sets.load_meshes(frozen, by_name[spec.name]),
+        )
+        assert np.array_equal(mesh.vertices, f_mesh.vertices)
+        assert np.array_equal(mesh.faces, f_mesh.faces)
+        assert np.array_equal(proxy.vertices, f_proxy.vertices)
+        assert np.array_equal(proxy.faces, f_proxy.faces)
+        assert (f_proxy is f_mesh) == (proxy is mesh)
+    # The frozen proxy is a fingerprint input of the `objects` stage, as the surface is.
+    hashes = objects.set_input_hashes(
+        ObjectsConfig(set="frozen-foreign", objects_root=str(tmp_path / "frozen"))
+    )
+    assert by_name["cap"].proxy in hashes and by_name["cap"].source in hashes
