@@ -6,8 +6,9 @@
 What eval-pushdqn prints under each cell (pushdqn.eval_ceiling): the cell's benchmark heaps laid
 out apart with the benchmark's camera and physics, scored by the scorer at the cell's thresholds
 and with the benchmark's proposals. The layouts are made once under --work (default
-data/eval/cell_ceilings) and reused for every scorer and every later call. Nothing is asserted;
-the figures go into the README.
+data/eval/cell_ceilings), in a folder named after the camera size and everything else they
+depend on (pushdqn.eval_ceiling.layouts_key), and reused by any scorer and any later call that
+matches. Nothing is asserted; the figures go into the README.
 """
 
 from __future__ import annotations

@@ -37,7 +37,12 @@ def run_layouts(ctx) -> None:
         worker.close()
 
 
-def write_layouts(worker, run_dir: Path, name: str, objects_run: str, log) -> dict:
+EVAL_MASKRG_KIND = "singulated layouts (datagen.layouts): the M ceiling of eval-maskrg"
+
+
+def write_layouts(
+    worker, run_dir: Path, name: str, objects_run: str, log, kind: str = EVAL_MASKRG_KIND
+) -> dict:
     """Make the layouts `worker` planned (LayoutWorker.plan or plan_heaps) into the dataset
     folder run_dir/dataset, as one shard (kept: a rerun only merges), with layout_heaps.json;
     merge and validate it. Returns dataset.json's content."""
@@ -70,7 +75,7 @@ def write_layouts(worker, run_dir: Path, name: str, objects_run: str, log) -> di
     metadata = {
         "name": name,
         "seed": seed,
-        "kind": "singulated layouts (datagen.layouts): the M ceiling of eval-maskrg",
+        "kind": kind,
         "config": _plain(cfg),
         "layouts": _plain(worker.layouts),
         "object_set": {"name": cfg.objects, "objects_run": objects_run},

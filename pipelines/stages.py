@@ -185,7 +185,8 @@ STAGES = StageRegistry(
             name="eval-pushdqn",
             description="the Table I benchmark: Push-DQN against the heuristic and random pushes",
             upstream=("train-pushdqn",),  # and the scorer's run, as train-pushdqn has it
-            config_keys=("seed", "datagen", "pushdqn_eval"),
+            # layouts: how the cell ceilings lay the heaps out (pushdqn.eval_ceiling)
+            config_keys=("seed", "datagen", "layouts", "pushdqn_eval"),
             unfingerprinted=(
                 "pushdqn_eval.workers",
                 "pushdqn_eval.threads",

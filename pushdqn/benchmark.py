@@ -60,9 +60,7 @@ def evaluate(
     from pushdqn import metrics
 
     out_dir = Path(out_dir)
-    slugs = [p.slug for p in policies]
-    if len(set(slugs)) != len(slugs):
-        raise BenchmarkError(f"policies {[p.spec for p in policies]} name one policy twice")
+    check_distinct(policies)
     check_identity(out_dir, {"seed": seed, **(identity or {})})
     jobs, copies = plan(cfg, policies, seed)
     log.info(
@@ -82,6 +80,12 @@ def evaluate(
     write_json(out_dir / "summary.json", summary)
     write_report(summary, policies, cfg.figure_cell, out_dir)
     return summary
+
+
+def check_distinct(policies: list[PolicySpec]) -> None:
+    slugs = [p.slug for p in policies]
+    if len(set(slugs)) != len(slugs):
+        raise BenchmarkError(f"policies {[p.spec for p in policies]} name one policy twice")
 
 
 def write_report(
@@ -151,6 +155,7 @@ def run_benchmark(
         "heaps": heap_input_hashes(cfg),
         "objects": {name: Path(d).name for name, d in sorted(objects_dirs.items())},
     }
+    check_distinct(policies)
     check_identity(out_dir, {"seed": config.seed, **identity})  # before the ceiling's layouts
     ceilings = None
     if cfg.ceiling:

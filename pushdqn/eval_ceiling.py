@@ -1,30 +1,35 @@
 """The M ceiling of each Table I cell: the cell's own benchmark heaps laid out apart, scored by
 the benchmark's scorer at the cell's thresholds.
 
-No push can leave a heap easier to segment than its objects lying alone on the table, so a
-cell whose success threshold lies above this ceiling cannot be won by any policy with this
-scorer; the table prints it beside the policies' rows. Each task's heaps are laid out once
-(datagen.layouts, the same objects as the heap files, the eval environment's scene, camera and
-physics) into ceiling/task<T>/ of the benchmark's run folder, a layouts dataset kept so that a
-resumed benchmark reuses it, and scored at each of the task's conditions by maskrg.ceiling with
-the scorer of the episodes (its proposals, the lowest condition's confidence).
+A push can at best leave a heap's objects lying apart, so the scorer's M on the heap's objects
+lying alone estimates the best a policy can hope for with this scorer (an estimate, not a bound:
+a layout shows fewer objects than the heap, in other resting poses); the table prints it beside
+the policies' rows. Each task's heaps are laid out once (datagen.layouts with the [layouts]
+settings: the same objects as the heap files, the eval environment's camera and physics) into
+ceiling/task<T>-<px>px-<key>/ under the output folder, a layouts dataset whose name changes with
+everything its images depend on, so that a resume or a second scorer of the same camera size
+reuses it. It is scored at each of the task's conditions by maskrg.ceiling with the scorer of the
+episodes (its proposals, the lowest condition's confidence).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import hashlib
+import json
 import logging
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+from common.files import file_sha256
 from pushdqn.config import CONDITIONS
-from pushdqn.env import EnvConfig
 from pushdqn.errors import BenchmarkError
 from pushdqn.eval_config import PushDQNEvalConfig, parse_cell
 from pushdqn.eval_plan import heap_object_set, task_heaps
 
 CEILING_DIR = "ceiling"
+KIND = "singulated layouts of benchmark heaps (pushdqn.eval_ceiling): a Table I cell's M ceiling"
 
 
 def conditions_by_task(cfg: PushDQNEvalConfig) -> dict[int, list[int]]:
@@ -36,8 +41,27 @@ def conditions_by_task(cfg: PushDQNEvalConfig) -> dict[int, list[int]]:
     return by_task
 
 
+def layouts_key(heaps: list[Path], objects_dir: Path, datagen_cfg: Any, layouts_cfg: Any) -> str:
+    """A short hash of what a task's layouts depend on (heap files, decomposition run, datagen
+    and layouts settings; the seed is in datagen's layouts stream), for its folder name."""
+    identity = {
+        "heaps": [file_sha256(h) for h in heaps],
+        "objects_run": Path(objects_dir).name,
+        "datagen": {k: v for k, v in dataclasses.asdict(datagen_cfg).items() if k != "workers"},
+        "layouts": dataclasses.asdict(layouts_cfg),
+    }
+    text = json.dumps(identity, sort_keys=True, default=str)
+    return hashlib.sha256(text.encode()).hexdigest()[:12]
+
+
 def lay_out_task(
-    heaps: list[Path], objects_dir: Path, datagen_cfg: Any, seed: int, run_dir: Path, log
+    heaps: list[Path],
+    objects_dir: Path,
+    datagen_cfg: Any,
+    layouts_cfg: Any,
+    seed: int,
+    run_dir: Path,
+    log,
 ) -> Path:
     """Lay every heap file's objects out apart (one layouts dataset under run_dir) and return
     its dataset folder; an already finished one is reused."""
@@ -48,10 +72,11 @@ def lay_out_task(
     from pushdqn.heaps import load_heap
 
     worker = LayoutWorker(load_assets(objects_dir), datagen_cfg, seed)
+    worker.layouts = layouts_cfg
     try:
         worker.plan_heaps([[pose.index for pose in load_heap(h, worker.scene)] for h in heaps])
         name = f"{datagen_cfg.objects}-benchmark-layouts-{len(heaps)}"
-        write_layouts(worker, run_dir, name, Path(objects_dir).name, log)
+        write_layouts(worker, run_dir, name, Path(objects_dir).name, log, KIND)
     finally:
         worker.close()
     return Path(run_dir) / DATASET_DIR
@@ -87,17 +112,14 @@ def measure_cell_ceilings(
                 "heaps must share one set (scripts/make_benchmark_heaps.py makes them so)"
             )
         (object_set,) = sets
-        # The eval environment's scene: its instance pool, camera and physics.
-        datagen_cfg = dataclasses.replace(
-            config.datagen,
-            objects=object_set,
-            image_size=camera_px,
-            min_objects=EnvConfig.min_objects,
-            max_objects=EnvConfig.max_objects,
-        )
-        task_dir = Path(out_dir) / CEILING_DIR / f"task{task}"
+        # The eval environment's camera and physics (its instance pool is each asset's
+        # max_instances, as here: the heap files' bodies resolve the same).
+        datagen_cfg = dataclasses.replace(config.datagen, objects=object_set, image_size=camera_px)
+        objects_dir = Path(objects_dirs[object_set])
+        key = layouts_key(heaps, objects_dir, datagen_cfg, config.layouts)
+        task_dir = Path(out_dir) / CEILING_DIR / f"task{task}-{camera_px}px-{key}"
         dataset_dir = lay_out_task(
-            heaps, Path(objects_dirs[object_set]), datagen_cfg, config.seed, task_dir, log
+            heaps, objects_dir, datagen_cfg, config.layouts, config.seed, task_dir, log
         )
         section = measure_ceiling(
             scorer.model,

@@ -61,12 +61,13 @@ def check_identity(out_dir: Path, identity: Mapping[str, Any]) -> None:
     path = Path(out_dir) / IDENTITY_FILE
     plain = json.loads(json.dumps(identity, default=str))
     before = read_record(path)
-    if before is None:
-        if (Path(out_dir) / "episodes").exists():
-            raise BenchmarkError(
-                f"{out_dir} holds episodes but no {IDENTITY_FILE}: it is not a benchmark folder "
-                "this version can resume; use another --out or delete the folder"
-            )
+    has_episodes = (Path(out_dir) / "episodes").exists()
+    if before is None and has_episodes:
+        raise BenchmarkError(
+            f"{out_dir} holds episodes but no {IDENTITY_FILE}: it is not a benchmark folder "
+            "this version can resume; use another --out or delete the folder"
+        )
+    if before is None or not has_episodes:  # nothing made yet that another identity could mix
         write_json(path, plain)
         return
     changed = sorted(k for k in plain.keys() | before.keys() if plain.get(k) != before.get(k))

@@ -131,8 +131,8 @@ def _ceiling_lines(ceiling: dict | None, most_missed: int = 4) -> list[str]:
     ][:most_missed]
     return [
         "",
-        f"M ceiling (no policy can do better with this scorer): the cell's {ceiling['heaps']} "
-        f"heaps laid out apart ({ceiling['layouts']} layouts) score mean M "
+        f"M ceiling (the best a policy can hope for with this scorer, estimated): the cell's "
+        f"{ceiling['heaps']} heaps laid out apart ({ceiling['layouts']} layouts) score mean M "
         f"{ceiling['mean_M']:.3f}, least {ceiling['min_M']:.3f}; {shares}, "
         f"{100 * ceiling['share_above_success']:.0f} % above the success threshold. "
         + (

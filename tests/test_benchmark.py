@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 from maskrg.inference import Prediction
 from maskrg.scorer import ScoredScene, segmentation_score
@@ -375,7 +376,10 @@ def test_the_cli_evaluates_a_policy_with_a_real_scorer_and_resumes(heaps_dir, tm
     assert "M ceiling (no policy can do better with this scorer)" in table
     ceiling = json.loads((out / "summary.json").read_text())["ceilings"]["task2:3"]
     assert ceiling["heaps"] == 2 and ceiling["threshold"] == CONDITIONS[3][0]
-    layouts = out / "ceiling" / "task2" / "dataset"
+    (layouts,) = (out / "ceiling").glob("task2-*px-*/dataset")
+    native_px = torch.load(ckpt, weights_only=False)["native_size"]
+    camera = json.loads((layouts / "dataset.json").read_text())["camera"]
+    assert camera["width"] == camera["height"] == native_px  # the episodes' camera
     laid_out = sorted(
         o["body"] for f in (layouts / "scenes").glob("*.json") for o in _scene_objects(f)
     )

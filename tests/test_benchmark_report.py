@@ -1,4 +1,5 @@
-"""pushdqn.report: Table I (Markdown and JSON), the Fig. 5 / 6 curves and the Fig. 4 strip.
+"""pushdqn.report: Table I (Markdown and JSON) with the cell ceilings, the Fig. 5 / 6 curves, the
+Fig. 4 strip; and the identity check of a benchmark folder.
 
 The summary is built through `metrics.summarize` from a few hand-made records, so the table's
 numbers are known: see the comments in `summary()`.
@@ -207,3 +208,51 @@ def test_the_sweep_table_and_figure_follow_the_records(tmp_path):
     assert "| Random | 100.0 | 50.0 | 50.0 | 50.0 | 50.0 | 50.0 | 50.0 | 0.0 |" in md
     written = plot_curves(s, tmp_path)
     assert tmp_path / "sweep_task1_cond3.png" in written
+
+
+def _ceiling(missed_by_type: dict) -> dict:
+    return {
+        "threshold": 0.85,
+        "success": 0.9,
+        "mean_M": 0.9123,
+        "min_M": 0.8,
+        "share_above": {"0.85": 0.75, "0.90": 0.5},
+        "share_above_success": 0.5,
+        "missed_by_type": missed_by_type,
+        "heaps": 4,
+        "layouts": 9,
+    }
+
+
+def test_each_cells_ceiling_is_printed_under_its_table_and_kept_in_the_json(tmp_path):
+    s = summary()
+    (cell,) = list(s["cells"])[:1]
+    missed = {"spring_clip": {"missed": 3, "objects": 4}, "washer": {"missed": 0, "objects": 5}}
+    s["ceilings"] = {cell: _ceiling(missed)}
+    md = render_table_md(s)
+    section = md.split(f"## {cell_caption(cell)}")[1].split("\n## ")[0]
+    assert "mean M 0.912, least 0.800; 75 % above 0.85, 50 % above 0.90" in section
+    assert "50 % above the success threshold" in section and "4 heaps" in section
+    assert "spring_clip 3/4." in section and "washer" not in section  # only types missed
+    write_table(s, tmp_path)
+    assert json.loads((tmp_path / "table1.json").read_text())["ceilings"][cell]["mean_M"] == 0.9123
+    s["ceilings"] = {cell: _ceiling({"washer": {"missed": 0, "objects": 5}})}
+    assert "No object lying alone was missed." in render_table_md(s)
+    del s["ceilings"]
+    assert "M ceiling" not in render_table_md(s)  # a benchmark run with ceiling = false
+
+
+def test_a_folder_without_episodes_takes_a_new_identity_and_one_with_episodes_refuses_it(
+    tmp_path,
+):
+    from pushdqn.errors import BenchmarkError
+    from pushdqn.eval_records import IDENTITY_FILE, check_identity
+
+    check_identity(tmp_path, {"seed": 0})
+    # A step before the episodes (the cell ceilings) failed; the fix changes a setting.
+    check_identity(tmp_path, {"seed": 1})
+    assert json.loads((tmp_path / IDENTITY_FILE).read_text()) == {"seed": 1}
+    (tmp_path / "episodes").mkdir()
+    check_identity(tmp_path, {"seed": 1})
+    with pytest.raises(BenchmarkError, match="another benchmark"):
+        check_identity(tmp_path, {"seed": 2})
