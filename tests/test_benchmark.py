@@ -373,7 +373,7 @@ def test_the_cli_evaluates_a_policy_with_a_real_scorer_and_resumes(heaps_dir, tm
     assert "## Task 2, Condition 3 (mask threshold 0.85, success 0.90)" in table
     assert "| Random |" in table and (out / "fig4_strip.png").is_file()
     # The cell's M ceiling: the task's own heaps laid out apart, scored at its thresholds.
-    assert "M ceiling (no policy can do better with this scorer)" in table
+    assert "M ceiling (the best a policy can hope for with this scorer, estimated)" in table
     ceiling = json.loads((out / "summary.json").read_text())["ceilings"]["task2:3"]
     assert ceiling["heaps"] == 2 and ceiling["threshold"] == CONDITIONS[3][0]
     (layouts,) = (out / "ceiling").glob("task2-*px-*/dataset")
