@@ -14,6 +14,7 @@ import importlib.metadata
 from pathlib import Path
 
 from common.files import write_json_atomic
+from datagen.stage import RUN_PLACE_KEYS
 
 SPLIT_FRACTIONS = (0.0, 0.0, 1.0)  # every layout in the test split
 HEAPS_FILE = "layout_heaps.json"  # scene index -> heap, part, objects in the heap
@@ -76,8 +77,8 @@ def write_layouts(
         "name": name,
         "seed": seed,
         "kind": kind,
-        "config": _plain(cfg),
-        "layouts": _plain(worker.layouts),
+        "config": generation_settings(cfg),
+        "layouts": generation_settings(worker.layouts),
         "object_set": {"name": cfg.objects, "objects_run": objects_run},
         "camera": camera_of(cfg).to_json(),
         "depth_scale_m": cfg.depth_scale_m,
@@ -92,9 +93,12 @@ def write_layouts(
     return dataset
 
 
-def _plain(cfg) -> dict:
+def generation_settings(cfg) -> dict:
+    """A config's settings as plain values, less where it runs (datagen.stage.RUN_PLACE_KEYS:
+    workers and executor change how fast, never what is made). What a folder of generated
+    scenes is named and checked by."""
     return {
         k: list(v) if isinstance(v, tuple) else v
         for k, v in dataclasses.asdict(cfg).items()
-        if k != "workers"
+        if k not in RUN_PLACE_KEYS
     }

@@ -34,6 +34,7 @@ from pathlib import Path
 from typing import Any
 
 from common.files import file_sha256, write_text_atomic
+from datagen.layouts_stage import generation_settings
 from pushdqn.errors import BenchmarkError
 from pushdqn.eval_config import PushDQNEvalConfig, parse_cell
 from pushdqn.eval_plan import plan
@@ -51,17 +52,19 @@ def evaluate(
     log: logging.Logger,
     progress: Callable[[int, int], None] = lambda done, total: None,
     identity: Mapping[str, Any] | None = None,
-    ceilings: Mapping[str, dict] | None = None,
+    ceilings: Callable[[], Mapping[str, dict]] | None = None,
 ) -> dict:
     """Run (or resume) the benchmark into out_dir and write its report; returns the summary.
     `identity` (what the episodes depend on: scorer, checkpoints, heaps, settings) is kept in
     benchmark.json; resuming into a folder made with another identity is refused. `ceilings`
-    (cell -> pushdqn.eval_ceiling's entry) go into the summary and beside each cell's table."""
+    measures cell -> pushdqn.eval_ceiling's entry, which go into the summary and beside each
+    cell's table; it runs after the identity check, so a refused folder costs nothing."""
     from pushdqn import metrics
 
     out_dir = Path(out_dir)
     check_distinct(policies)
     check_identity(out_dir, {"seed": seed, **(identity or {})})
+    cell_ceilings = ceilings() if ceilings else None
     jobs, copies = plan(cfg, policies, seed)
     log.info(
         "%d episodes to count (%d policies x %d cells x %d), %d to run",
@@ -75,8 +78,8 @@ def evaluate(
     records = collect(jobs, copies, out_dir)
     write_text_atomic(out_dir / "episodes.jsonl", "".join(json.dumps(r) + "\n" for r in records))
     summary = metrics.summarize(records)
-    if ceilings:
-        summary["ceilings"] = dict(ceilings)
+    if cell_ceilings:
+        summary["ceilings"] = dict(cell_ceilings)
     write_json(out_dir / "summary.json", summary)
     write_report(summary, policies, cfg.figure_cell, out_dir)
     return summary
@@ -148,18 +151,18 @@ def run_benchmark(
     speed_only = {"workers", "threads", "recordings", "ceiling"}
     identity = {
         "pushdqn_eval": {k: v for k, v in dataclasses.asdict(cfg).items() if k not in speed_only},
-        "datagen": {k: v for k, v in dataclasses.asdict(config.datagen).items() if k != "workers"},
+        "datagen": generation_settings(config.datagen),
         "camera_px": config.pushdqn.camera_px,
         "scorer_sha256": file_sha256(Path(scorer_checkpoint)),
         "policies": {p.slug: file_sha256(p.checkpoint) if p.checkpoint else None for p in policies},
         "heaps": heap_input_hashes(cfg),
         "objects": {name: Path(d).name for name, d in sorted(objects_dirs.items())},
     }
-    check_distinct(policies)
-    check_identity(out_dir, {"seed": config.seed, **identity})  # before the ceiling's layouts
-    ceilings = None
-    if cfg.ceiling:
+
+    def ceilings() -> dict[str, dict]:
         from pushdqn.eval_ceiling import measure_cell_ceilings
 
-        ceilings = measure_cell_ceilings(config, objects_dirs, scorer_checkpoint, out_dir, log)
-    return evaluate(cfg, policies, factory, out_dir, config.seed, log, progress, identity, ceilings)
+        return measure_cell_ceilings(config, objects_dirs, scorer_checkpoint, out_dir, log)
+
+    measure = ceilings if cfg.ceiling else None
+    return evaluate(cfg, policies, factory, out_dir, config.seed, log, progress, identity, measure)

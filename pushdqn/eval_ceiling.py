@@ -23,6 +23,7 @@ from pathlib import Path
 from typing import Any
 
 from common.files import file_sha256
+from datagen.layouts_stage import generation_settings
 from pushdqn.config import CONDITIONS
 from pushdqn.errors import BenchmarkError
 from pushdqn.eval_config import PushDQNEvalConfig, parse_cell
@@ -47,8 +48,8 @@ def layouts_key(heaps: list[Path], objects_dir: Path, datagen_cfg: Any, layouts_
     identity = {
         "heaps": [file_sha256(h) for h in heaps],
         "objects_run": Path(objects_dir).name,
-        "datagen": {k: v for k, v in dataclasses.asdict(datagen_cfg).items() if k != "workers"},
-        "layouts": dataclasses.asdict(layouts_cfg),
+        "datagen": generation_settings(datagen_cfg),
+        "layouts": generation_settings(layouts_cfg),
     }
     text = json.dumps(identity, sort_keys=True, default=str)
     return hashlib.sha256(text.encode()).hexdigest()[:12]

@@ -3,6 +3,7 @@ reproducible from their seed, and written as a dataset folder that validates."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
@@ -12,6 +13,8 @@ from datagen import writer
 from datagen.errors import SimulationError
 from datagen.layouts import LayoutWorker, grid_capacity, grid_positions, objects_touching
 from datagen.layouts_config import LayoutsConfig
+from datagen.layouts_stage import generation_settings
+from datagen.stage import RUN_PLACE_KEYS
 from tests.conftest import maskrg_dataset_overrides, tiny_datagen_config
 
 
@@ -105,3 +108,22 @@ def test_the_layouts_stage_writes_a_valid_dataset_with_every_layout_in_test(tmp_
     # A second run finds the finished run and makes nothing.
     again = runner.run_stage(STAGES, cfg, "layouts", echo=lambda _: None)
     assert again[-1].run_dir == plan[-1].run_dir and again[-1].state == "complete"
+
+
+def test_where_scenes_are_made_does_not_name_them_but_what_they_show_does(tmp_path):
+    from pushdqn.eval_ceiling import layouts_key
+
+    heap = tmp_path / "heap.json"
+    heap.write_text("{}")
+    cfg = tiny_datagen_config(image_size=128)
+    elsewhere = dataclasses.replace(cfg, workers=7, executor="ray", ray_address="ray://head:10001")
+    larger = dataclasses.replace(cfg, image_size=256)
+    settings = generation_settings(cfg)
+    assert not settings.keys() & set(RUN_PLACE_KEYS)
+    assert settings["split_fractions"] == list(cfg.split_fractions)  # plain JSON values
+    assert generation_settings(elsewhere) == settings != generation_settings(larger)
+
+    def key(datagen):
+        return layouts_key([heap], tmp_path / "objects-run", datagen, LayoutsConfig(count=3))
+
+    assert key(elsewhere) == key(cfg) != key(larger)
