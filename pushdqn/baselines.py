@@ -4,6 +4,9 @@
   of the 16 directions at random, start 10 cells from that point on the side opposite the
   direction and push towards (and through) it.
 - `RandomPush`: a uniformly random occupied cell and a random direction.
+- `RandomPushBeside`: a random direction and a random start on free table (the pusher's whole
+  footprint clear) with an object at most 2.4 cm ahead, so that the push moves the object
+  instead of passing over it: Push-DQN's exploration.
 - `VPGPushHeuristic`: VPG's push heuristic, re-implemented from its description: push where the
   heightmap rises by more than 2 cm within the next 25 cells along the push direction (the
   robot starts just in front of an object's side and pushes into it), smoothed over 25 x 25
@@ -19,6 +22,8 @@ import cv2
 import numpy as np
 
 from pushdqn.actions import N_DIRECTIONS, Push, cell_step
+from pushdqn.heightmap import Workspace
+from pushdqn.pusher import PUSHER_RADIUS_M
 
 OCCUPIED_HEIGHT_M = 0.005  # a cell higher than this above the table holds an object
 
@@ -65,6 +70,36 @@ class RandomPush:
         return Push(int(rows[k]), int(cols[k]), int(rng.integers(N_DIRECTIONS)))
 
 
+@dataclass(frozen=True)
+class RandomPushBeside:
+    reach_cells: int = 12  # an object within this many cells ahead of the start (2.4 cm)
+    resolution_m: float = Workspace.resolution_m  # for the pusher's footprint in cells
+    name: str = "random-beside"
+
+    def act(self, observation: Mapping[str, np.ndarray], rng: np.random.Generator) -> Push:
+        # A push that starts on an object passes over it (the tip starts just above the highest
+        # point under its footprint); one that starts beside it, at table height, moves it.
+        height = observation["height_m"]
+        direction = int(rng.integers(N_DIRECTIONS))
+        rows, cols = np.nonzero(self.starts(height, direction))
+        if rows.size == 0:  # no free table beside anything (or nothing on it)
+            return RandomPush().act(observation, rng)
+        k = int(rng.integers(rows.size))
+        return Push(int(rows[k]), int(cols[k]), direction)
+
+    def starts(self, height: np.ndarray, direction: int) -> np.ndarray:
+        """Cells where the pusher's whole footprint is on empty table and an object lies within
+        reach_cells ahead along `direction`."""
+        occupied = (height > OCCUPIED_HEIGHT_M).astype(np.uint8)
+        radius = int(np.ceil(PUSHER_RADIUS_M / self.resolution_m))
+        disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius + 1, 2 * radius + 1))
+        free = cv2.dilate(occupied, disc, borderType=cv2.BORDER_CONSTANT, borderValue=0) == 0
+        facing = np.zeros(height.shape, bool)
+        for cells in range(radius + 1, self.reach_cells + 1):
+            facing |= _ahead(occupied, direction, cells) > 0
+        return free & facing
+
+
 def _ahead(height: np.ndarray, direction: int, cells: int) -> np.ndarray:
     """height sampled `cells` along the direction from each cell (0 beyond the map)."""
     d_row, d_col = cell_step(direction)
@@ -100,4 +135,7 @@ class VPGPushHeuristic:
         return Push(int(row), int(col), int(direction))
 
 
-BASELINES = {p.name: p for p in (HighestPointHeuristic(), RandomPush(), VPGPushHeuristic())}
+BASELINES = {
+    p.name: p
+    for p in (HighestPointHeuristic(), RandomPush(), RandomPushBeside(), VPGPushHeuristic())
+}

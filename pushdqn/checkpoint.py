@@ -1,7 +1,7 @@
 """Push-DQN checkpoints: one torch file holding everything to resume training exactly or to act
 with the trained Q-network.
 
-    format      "pushdqn-checkpoint/1"
+    format      "pushdqn-checkpoint/2"
     net         the Q-network's state dict (pushdqn.policy.PushQNet)
     trunk       its trunk ("light" or "densenet121"): enough, with `net`, to rebuild it
     config      the resolved [pushdqn] section as a dict (its precision is the one to act with)
@@ -23,7 +23,7 @@ import torch
 from common.files import atomic_path
 from pushdqn.errors import CheckpointError
 
-FORMAT = "pushdqn-checkpoint/1"
+FORMAT = "pushdqn-checkpoint/2"  # 2: GroupNorm and dilated layers in the light trunk
 FORMAT_PREFIX = "pushdqn-checkpoint/"
 WHERE = "data/runs/train-pushdqn/<run>/checkpoints/last.pt"
 RETRAIN = "retrain with `pipelines run train-pushdqn --force`"

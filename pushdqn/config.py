@@ -44,6 +44,11 @@ class PushDQNConfig:
     epsilon_start: float = documented(0.5, "exploration at iteration 0")
     epsilon_end: float = documented(0.1, "exploration floor")
     epsilon_decay: float = documented(0.9998, "epsilon = max(end, start * decay^iteration) (VPG's)")
+    explore: Literal["random-beside", "random"] = documented(
+        "random-beside",
+        "an exploring push: random-beside (from free table, facing an object) or random (from a "
+        "random occupied cell, the random baseline: it often passes over what it starts on)",
+    )
     replay_capacity: int = documented(10_000, "transitions kept (states are spilled to disk)")
     replay_batch: int = documented(2, "transitions per update: the newest plus replayed ones")
     replay_alpha: float = documented(0.6, "prioritisation exponent (0: uniform)")

@@ -20,6 +20,7 @@ from pushdqn.errors import BenchmarkError, CheckpointError
 BASELINE_LABELS = {
     "heuristic": "Heuristic (highest point)",
     "random": "Random",
+    "random-beside": "Random, started beside an object",
     "vpg-heuristic": "VPG push heuristic",
 }
 

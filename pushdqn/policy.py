@@ -7,8 +7,9 @@ every direction the same way (weights are shared across directions); the output 
 back. All 16 rotations run as one batch. The heightmaps are zero-padded from 224 to 320 cells
 first (320 > 224 * sqrt 2), so no rotation cuts off a corner of the workspace.
 
-Trunks: `light` (a few strided convolutions: the CPU default) and `densenet121` (VPG's two
-DenseNet-121 trunks, built with weights=None: nothing is downloaded, they train from scratch).
+Trunks: `light` (a few strided and dilated convolutions with GroupNorm: the CPU default) and
+`densenet121` (VPG's two DenseNet-121 trunks, built with weights=None: nothing is downloaded,
+they train from scratch; their BatchNorm layers are torchvision's).
 """
 
 from __future__ import annotations
@@ -60,16 +61,28 @@ def rotate(images: torch.Tensor, directions: Sequence[int], inverse: bool = Fals
     ).to(images.dtype)
 
 
-def _conv_bn_relu(c_in: int, c_out: int, stride: int) -> nn.Sequential:
+NORM_GROUPS = 8
+
+
+def _norm(channels: int) -> nn.GroupNorm:
+    # GroupNorm, not BatchNorm: an update sees one state (batch statistics of one image) while
+    # acting and labelling run in eval mode (running statistics), so BatchNorm would give the
+    # network that is trained and the one that acts and labels two different normalisations.
+    return nn.GroupNorm(NORM_GROUPS, channels)
+
+
+def _conv_norm_relu(c_in: int, c_out: int, stride: int, dilation: int = 1) -> nn.Sequential:
     return nn.Sequential(
-        nn.Conv2d(c_in, c_out, 3, stride=stride, padding=1, bias=False),
-        nn.BatchNorm2d(c_out),
+        nn.Conv2d(c_in, c_out, 3, stride=stride, padding=dilation, dilation=dilation, bias=False),
+        _norm(c_out),
         nn.ReLU(inplace=True),
     )
 
 
 class LightTrunk(nn.Module):
-    """Stride-8 features, 64 channels: cheap enough for training on two CPU cores."""
+    """Stride-8 features, 64 channels: cheap enough for training on two CPU cores. The two
+    dilated layers widen the receptive field from 43 to 139 cells (28 cm at 2 mm per cell), so
+    the value of a push start sees the whole 10 cm path ahead and the heap around it."""
 
     stride = 8
     out_channels = 64
@@ -77,12 +90,14 @@ class LightTrunk(nn.Module):
     def __init__(self, in_channels: int) -> None:
         super().__init__()
         self.layers = nn.Sequential(
-            _conv_bn_relu(in_channels, 32, 2),
-            _conv_bn_relu(32, 32, 1),
-            _conv_bn_relu(32, 64, 2),
-            _conv_bn_relu(64, 64, 1),
-            _conv_bn_relu(64, 64, 2),
-            _conv_bn_relu(64, 64, 1),
+            _conv_norm_relu(in_channels, 32, 2),
+            _conv_norm_relu(32, 32, 1),
+            _conv_norm_relu(32, 64, 2),
+            _conv_norm_relu(64, 64, 1),
+            _conv_norm_relu(64, 64, 2),
+            _conv_norm_relu(64, 64, 1),
+            _conv_norm_relu(64, 64, 1, dilation=2),
+            _conv_norm_relu(64, 64, 1, dilation=4),
         )
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
@@ -121,10 +136,10 @@ class PushQNet(nn.Module):
         self.depth_trunk = TRUNKS[trunk](1)
         features = 2 * self.colour_trunk.out_channels
         self.head = nn.Sequential(
-            nn.BatchNorm2d(features),
+            _norm(features),
             nn.ReLU(inplace=True),
             nn.Conv2d(features, head_channels, 1, bias=False),
-            nn.BatchNorm2d(head_channels),
+            _norm(head_channels),
             nn.ReLU(inplace=True),
             nn.Conv2d(head_channels, 1, 1),
         )

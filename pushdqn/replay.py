@@ -8,7 +8,9 @@ transition refers to any more is deleted.
 
 Prioritisation: proportional prioritised replay (Schaul et al. 2016): P(i) ~ p_i^alpha with p_i
 the transition's last absolute TD error (new ones get the current maximum, so each is replayed
-at least once soon), and importance weights (N P(i))^-beta / max to correct the bias. Chosen
+at least once soon), and importance weights (N P(i))^-beta over the largest any transition in
+the buffer could get, (N min P)^-beta, to correct the bias (normalised over the buffer, not the
+batch: with one replayed transition per update a batch's own maximum would make every weight 1). Chosen
 over VPG's "surprise" ranking because it is a documented, analysable sampler with a bias
 correction, and VPG's variant only ever replays from the most recent reward sign. Targets are
 not stored: the trainer recomputes each replayed transition's label with the current network
@@ -128,7 +130,8 @@ class PrioritizedReplay:
         probs = self.probabilities()
         indices = rng.choice(len(self), size=batch_size, p=probs)
         weights = (len(self) * probs[indices]) ** (-self.beta)
-        return Batch(indices, [self.transitions[i] for i in indices], weights / weights.max())
+        largest = (len(self) * probs.min()) ** (-self.beta)
+        return Batch(indices, [self.transitions[i] for i in indices], weights / largest)
 
     def update_priorities(self, indices: np.ndarray, td_errors: np.ndarray) -> None:
         self.priorities[np.asarray(indices)] = np.abs(np.asarray(td_errors, float)) + self.epsilon

@@ -1,7 +1,7 @@
 """Push-DQN training: one loop, top to bottom, resumable exactly at any checkpoint.
 
-Per iteration: epsilon-greedy push over the 16 x 224 x 224 Q-map (exploration: a random push on
-an occupied cell), one environment step, the transition into replay, then one update on a batch
+Per iteration: epsilon-greedy push over the 16 x 224 x 224 Q-map (exploration: pushdqn.explore,
+by default a random push from free table into an object), one environment step, the transition into replay, then one update on a batch
 of the newest transition and prioritised replayed ones. Each replayed transition's label is
 recomputed now (Eq. 3, the online network choosing a' in s', the target network evaluating it
 when there is one, no bootstrap past a terminal step), and the Huber loss is taken on the executed
@@ -30,7 +30,7 @@ import torch.nn.functional as F
 from common.runlog import append_jsonl, cut_jsonl, read_jsonl
 from common.torch_runtime import autocast, resolve_device, resolve_precision, set_threads
 from pushdqn.actions import Push
-from pushdqn.baselines import RandomPush
+from pushdqn.baselines import BASELINES
 from pushdqn.checkpoint import load_checkpoint, save_checkpoint
 from pushdqn.config import PushDQNConfig
 from pushdqn.env import PushEnv
@@ -208,7 +208,7 @@ def train(
         epsilon = epsilon_at(iteration, cfg)
         explored = bool(rng.random() < epsilon)
         if explored:
-            push = RandomPush().act(obs, rng)
+            push = BASELINES[cfg.explore].act(obs, rng)
         else:
             push = greedy_push(learner.q_map(obs["colour"], obs["height_m"]))
         obs, reward, terminated, truncated, info = env.step(push.as_array())

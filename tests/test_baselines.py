@@ -6,7 +6,14 @@ import numpy as np
 import pytest
 
 from pushdqn.actions import N_DIRECTIONS, Push, cell_step, table_step
-from pushdqn.baselines import BASELINES, HighestPointHeuristic, RandomPush, VPGPushHeuristic
+from pushdqn.baselines import (
+    BASELINES,
+    OCCUPIED_HEIGHT_M,
+    HighestPointHeuristic,
+    RandomPush,
+    RandomPushBeside,
+    VPGPushHeuristic,
+)
 
 SIDE = 224
 
@@ -74,3 +81,30 @@ def test_vpg_heuristic_on_an_empty_table_falls_back_to_random():
         {"height_m": np.zeros((SIDE, SIDE), np.float32)}, np.random.default_rng(4)
     )
     assert 0 <= push.row < SIDE
+
+
+def test_random_beside_starts_on_free_table_just_before_an_object():
+    obs = _heap()
+    policy = RandomPushBeside()
+    rng = np.random.default_rng(5)
+    rows, cols = np.indices((SIDE, SIDE))
+    radius_cells = 5  # the 1 cm pusher at 2 mm per cell
+    for _ in range(50):
+        push = policy.act(obs, rng)
+        footprint = (rows - push.row) ** 2 + (cols - push.col) ** 2 <= radius_cells**2
+        assert obs["height_m"][footprint].max() <= OCCUPIED_HEIGHT_M  # the tip goes low
+        d_row, d_col = cell_step(push.direction)
+        ahead = [
+            obs["height_m"][round(push.row + k * d_row), round(push.col + k * d_col)]
+            for k in range(1, policy.reach_cells + 1)
+        ]
+        assert max(ahead) > OCCUPIED_HEIGHT_M  # and meets the object within a few cells
+
+
+def test_random_beside_falls_back_to_a_random_push_inside_a_pile():
+    obs = _heap()
+    obs["height_m"][:] = 0.02  # objects everywhere: no free start
+    rng = np.random.default_rng(6)
+    assert not RandomPushBeside().starts(obs["height_m"], 3).any()
+    pushes = [RandomPushBeside().act(obs, rng) for _ in range(20)]
+    assert len({(p.row, p.col) for p in pushes}) > 1  # RandomPush's draw over occupied cells

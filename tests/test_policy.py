@@ -51,3 +51,16 @@ def test_q_map_shape_and_dtype():
     assert q3.shape == (2, 1, SIDE, SIDE)
     assert torch.allclose(q3[:, 0], q[:, 3], atol=1e-5)
     assert padded_side(224) == 320
+
+
+def test_the_network_that_learns_is_the_one_that_acts_and_labels():
+    # An update runs in train mode on one state; acting and labelling run in eval mode. With
+    # batch statistics (BatchNorm) the two would normalise differently; they must agree.
+    torch.manual_seed(0)
+    net = PushQNet("light")
+    colour = torch.randint(0, 256, (1, SIDE, SIDE, 3), dtype=torch.uint8)
+    height = torch.rand(1, SIDE, SIDE) * 0.05
+    with torch.no_grad():
+        trained = net.train()(colour, height, directions=[5])
+        acting = net.eval()(colour, height, directions=[5])
+    assert torch.allclose(trained, acting, atol=1e-6)

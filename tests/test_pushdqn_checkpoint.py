@@ -26,7 +26,7 @@ def test_a_checkpoint_reads_back_as_written_with_its_format(tmp_path):
     state = _state()
     save_checkpoint(tmp_path / "checkpoints" / "last.pt", state)
     loaded = load_checkpoint(tmp_path / "checkpoints" / "last.pt")
-    assert loaded["format"] == FORMAT == "pushdqn-checkpoint/1"
+    assert loaded["format"] == FORMAT == "pushdqn-checkpoint/2"
     assert set(loaded) == {"format", *state}
     assert loaded["iteration"] == 7 and loaded["trunk"] == "light"
     assert loaded["rng"] == state["rng"]
@@ -68,8 +68,8 @@ def test_a_foreign_file_is_refused_naming_what_to_use(tmp_path):
 
 
 def test_other_versions_are_refused_with_the_fix(tmp_path):
-    torch.save({"format": "pushdqn-checkpoint/0", **_state()}, tmp_path / "old.pt")
-    with pytest.raises(CheckpointError, match="format 'pushdqn-checkpoint/0'.*--force"):
+    torch.save({"format": "pushdqn-checkpoint/1", **_state()}, tmp_path / "old.pt")
+    with pytest.raises(CheckpointError, match="format 'pushdqn-checkpoint/1'.*--force"):
         load_checkpoint(tmp_path / "old.pt")
     # Written before the format was versioned: the same keys, no "format".
     torch.save(_state(), tmp_path / "unversioned.pt")

@@ -51,9 +51,13 @@ def test_new_transitions_get_the_top_priority_and_updates_shift_sampling(tmp_pat
     assert probs[3] == pytest.approx(9.001 / (9.001 + 3 * 0.001))
     batch = replay.sample(200, np.random.default_rng(3))
     assert np.mean(batch.indices == 3) > 0.95
-    # Importance weights (N P(i))^-beta, normalised by the batch's largest: rare ones weigh most.
-    expected = (4 * probs[batch.indices]) ** -replay.beta
-    assert np.allclose(batch.weights, expected / expected.max())
+    # Importance weights (N P(i))^-beta over the buffer's largest: rare ones weigh most.
+    expected = (4 * probs[batch.indices]) ** -replay.beta / (4 * probs.min()) ** -replay.beta
+    assert np.allclose(batch.weights, expected)
+    # One replayed transition, as the trainer samples: a common one weighs less than 1.
+    one = replay.sample(1, np.random.default_rng(4))
+    assert one.indices[0] == 3 and one.weights[0] == pytest.approx((0.001 / 9.001) ** replay.beta)
+    assert one.weights[0] < 0.1
     replay.add(Transition(0, (0, 0, 0), 0.0, 1, True))
     assert replay.priorities[-1] == pytest.approx(9.001)
 
