@@ -1,13 +1,13 @@
 """Push-DQN training: one loop, top to bottom, resumable exactly at any checkpoint.
 
-Per iteration: epsilon-greedy push over the 16 x 224 x 224 Q-map (exploration: pushdqn.explore,
-by default a random push from free table into an object), one environment step, the transition into replay, then one update on a batch
-of the newest transition and prioritised replayed ones. Each replayed transition's label is
-recomputed now (Eq. 3, the online network choosing a' in s', the target network evaluating it
-when there is one, no bootstrap past a terminal step), and the Huber loss is taken on the executed
-action's pixel only. Episodes: a random heap of 28-34 objects per episode (seeded by the episode
-number); a heap whose initial M already exceeds the success threshold is skipped; success ends an
-episode, 30 pushes fail it.
+Per iteration: epsilon-greedy push over the 16 x 224 x 224 Q-map (exploration: pushdqn.explore, by
+default a random push from free table into an object), one environment step, the transition into
+replay, then one update on a batch of the newest transition and prioritised replayed ones. Each
+replayed transition's label is recomputed now (Eq. 3, the online network choosing a' in s', the
+target network evaluating it when there is one, no bootstrap past a terminal step), and the Huber
+loss is taken on the executed action's pixel only. Episodes: a random heap of 28-34 objects per
+episode (seeded by the episode number); a heap whose initial M already exceeds the success
+threshold is skipped; success ends an episode, 30 pushes fail it.
 
 Run folder: checkpoints/last.pt (pushdqn.checkpoint: network, target, optimizer, replay index,
 the episode's MuJoCo state, every RNG), replay/states/, iterations.jsonl, episodes.jsonl,
