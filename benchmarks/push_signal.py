@@ -1,7 +1,7 @@
 """The learning signal a scorer gives Push-DQN: dM and the Eq. 2 reward per push.
 
     .venv/bin/python benchmarks/push_signal.py --checkpoint RUN/checkpoints/best.pt
-        [--preset cpu] [--episodes 6] [--pushes 15] [--policy random heuristic vpg-heuristic]
+        [--preset cpu] [--episodes 6] [--pushes 15] [--policy random random-beside heuristic vpg-heuristic]
         [--out benchmarks/results/push_signal_cpu.json]
 
 Runs short episodes of baseline pushes on the training heaps (the scored environment of the
@@ -32,12 +32,12 @@ from common.machine import machine
 from pipelines import config as config_mod
 from pipelines import runner
 from pipelines.stages import STAGES, replace_section
-from pushdqn.baselines import HighestPointHeuristic, RandomPush, VPGPushHeuristic
+from pushdqn.baselines import BASELINES
 from pushdqn.reward import push_reward
 from pushdqn.stage import make_env
 from pushdqn.train import heap_seed
 
-POLICIES = {p.name: p for p in (RandomPush(), HighestPointHeuristic(), VPGPushHeuristic())}
+POLICIES = BASELINES
 
 
 def run_pushes(env, policy, episodes: int, pushes: int, seed: int) -> list[dict]:
