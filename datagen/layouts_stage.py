@@ -14,10 +14,10 @@ import importlib.metadata
 from pathlib import Path
 
 from common.files import write_json_atomic
+from common.layouts_format import HEAPS_FILE
 from datagen.stage import RUN_PLACE_KEYS
 
-SPLIT_FRACTIONS = (0.0, 0.0, 1.0)  # every layout in the test split
-HEAPS_FILE = "layout_heaps.json"  # scene index -> heap, part, objects in the heap
+SPLIT_FRACTIONS = (0.0, 0.0, 1.0)  # train, val, test: all in common.layouts_format.LAYOUT_SPLIT
 
 
 def run_layouts(ctx) -> None:

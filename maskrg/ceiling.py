@@ -21,14 +21,12 @@ from typing import Any
 import numpy as np
 import torch
 
+from common.layouts_format import HEAPS_FILE, LAYOUT_SPLIT
 from maskrg.data import DepthCocoDataset, Preprocessing
 from maskrg.inference import Prediction, timed_predict
 from maskrg.matching import scene_object_count
 from maskrg.scorer import FALSE_NEGATIVE_PENALTY, segmentation_score
 
-LAYOUT_SPLIT = "test"  # the layouts stage writes every layout into its test split
-# Written by the layouts stage (datagen/layouts_stage.py): scene index -> heap and its size.
-HEAPS_FILE = "layout_heaps.json"
 SHARE_THRESHOLDS = (0.85, 0.90)
 
 
