@@ -126,11 +126,12 @@ def _cfg(heaps_dir: Path, **changes) -> PushDQNEvalConfig:
     return PushDQNEvalConfig(**base)
 
 
-def _run(cfg, factory, out, seed=0):
+def _run(cfg, factory, out, seed=0, ceilings=None):
     import logging
 
     policies = [policy_spec(p) for p in cfg.policies]
-    return evaluate(cfg, policies, factory, out, seed, logging.getLogger("test"))
+    log = logging.getLogger("test")
+    return evaluate(cfg, policies, factory, out, seed, log, ceilings=ceilings)
 
 
 @pytest.fixture(scope="module")
@@ -217,8 +218,11 @@ def test_a_half_written_record_is_run_again(uninterrupted, heaps_dir, frozen_blo
 def test_resuming_into_another_benchmarks_folder_is_refused(
     uninterrupted, heaps_dir, frozen_blocks_run
 ):
+    measured = []
     with pytest.raises(BenchmarkError, match="different seed"):
-        _run(_cfg(heaps_dir), OracleFactory(frozen_blocks_run, 3), uninterrupted, seed=1)
+        factory = OracleFactory(frozen_blocks_run, 3)
+        _run(_cfg(heaps_dir), factory, uninterrupted, seed=1, ceilings=lambda: measured.append(1))
+    assert measured == []  # refused before the cell ceilings' layouts are made
 
 
 def test_an_unstable_push_fails_the_episode_and_the_benchmark_goes_on(
