@@ -23,7 +23,7 @@ from pathlib import Path
 from typing import Any
 
 from common.files import file_sha256
-from datagen.layouts_stage import generation_settings
+from datagen.layouts_stage import generation_settings, write_layouts
 from pushdqn.config import CONDITIONS
 from pushdqn.errors import BenchmarkError
 from pushdqn.eval_config import PushDQNEvalConfig, parse_cell
@@ -67,7 +67,6 @@ def lay_out_task(
     """Lay every heap file's objects out apart (one layouts dataset under run_dir) and return
     its dataset folder; an already finished one is reused."""
     from datagen.layouts import LayoutWorker
-    from datagen.layouts_stage import write_layouts
     from datagen.objects import load_assets
     from datagen.writer import DATASET_DIR
     from pushdqn.heaps import load_heap
