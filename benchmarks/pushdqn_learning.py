@@ -1,5 +1,7 @@
 """What a Push-DQN run learned: greedy against exploratory pushes per window of iterations, the
-episodes' success rate, and the Fig. 3 failure-rate curve, from the run's logs.
+episodes' success rate, the Fig. 3 failure-rate curve, and Fig. 3's test (the failure rate of
+the last 2,000 iterations against the first 2,000, with 95 % intervals: `fig3_change`, also at
+lower thresholds on M), from the run's logs.
 
     .venv/bin/python benchmarks/pushdqn_learning.py --run data/runs/train-pushdqn/<run>
         [--window 500] [--out benchmarks/results/pushdqn_learning_cpu.json]

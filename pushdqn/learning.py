@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from pushdqn.metrics import wilson_interval
 from pushdqn.reward import NO_CHANGE_REWARD
 
 
@@ -77,11 +78,50 @@ def _mean(values: list[float]) -> float | None:
     return float(np.mean(values)) if values else None
 
 
+# Issue 18's test of Fig. 3: the failure rate of the episodes that ended in the last 2,000
+# iterations against those of the first 2,000.
+FIG3_SPAN = 2000
+
+
+def _failure_window(failures: list[tuple[int, float]], start: int, end: int) -> dict:
+    ended = [f for i, f in failures if start < i <= end]
+    rate = _mean(ended)
+    return {
+        "iterations": [start + 1, end],
+        "episodes": len(ended),
+        "rate": rate,
+        "ci95": list(wilson_interval(rate, len(ended))) if rate is not None else [0.0, 1.0],
+    }
+
+
+def failure_rate_change(
+    failures: list[tuple[int, float]], last_iteration: int, span: int = FIG3_SPAN
+) -> dict:
+    """The failure rate (with its 95 % Wilson interval over the episodes) of the episodes that
+    ended in the first `span` iterations and of those that ended in the last `span`; `falls` is
+    True when the last window's interval lies wholly below the first's, None while the two
+    windows overlap (fewer than 2 * span iterations) or one has no episodes.
+
+    `failures` is (iteration an episode ended at, 1.0 if it failed else 0.0) per episode."""
+    if span < 1:
+        raise ValueError(f"span must be >= 1, got {span}")
+    first = _failure_window(failures, 0, min(span, last_iteration))
+    last = _failure_window(failures, max(last_iteration - span, 0), last_iteration)
+    comparable = last_iteration >= 2 * span and first["episodes"] and last["episodes"]
+    return {
+        "span": span,
+        "first": first,
+        "last": last,
+        "falls": bool(last["ci95"][1] < first["ci95"][0]) if comparable else None,
+    }
+
+
 def learning_summary(iterations: list[dict], episodes: list[dict], window: int = 500) -> dict:
     """Per window of `window` iterations: greedy and exploratory pushes (count, share that
     changed nothing, mean reward, mean change of M), mean loss, and the episodes that ended in
     the window (count, success rate, mean pushes, mean M before the first push, after the last
-    and at its highest)."""
+    and at its highest); and Fig. 3's first against last 2,000 iterations (`failure_rate_change`)
+    at the run's threshold and at each lower one."""
     if window < 1:
         raise ValueError(f"window must be >= 1, got {window}")
     last = max((r["iteration"] for r in iterations), default=0)
@@ -107,6 +147,7 @@ def learning_summary(iterations: list[dict], episodes: list[dict], window: int =
             }
         )
     lower = lower_threshold_failures(iterations, episodes)
+    failures = [(e["iteration"], 0.0 if e["success"] else 1.0) for e in episodes]
     return {
         "window": window,
         "iterations": last,
@@ -115,6 +156,10 @@ def learning_summary(iterations: list[dict], episodes: list[dict], window: int =
         "lower_threshold_failure_rate": {
             f"{t:g}": {"episodes": len(v), "rate": _mean([f for _, f in v])}
             for t, v in lower.items()
+        },
+        "fig3_change": failure_rate_change(failures, last),
+        "lower_threshold_fig3_change": {
+            f"{t:g}": failure_rate_change(v, last) for t, v in lower.items()
         },
     }
 

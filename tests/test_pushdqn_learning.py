@@ -97,3 +97,37 @@ def test_an_empty_kind_has_no_rates_and_the_plot_still_draws(tmp_path):
     assert (tmp_path / "learning.png").stat().st_size > 1000
     with pytest.raises(ValueError, match="window"):
         learning_summary(iterations, [], window=0)
+
+
+def test_fig3_change_compares_first_and_last_windows_with_wilson_intervals():
+    from pushdqn.learning import failure_rate_change
+
+    def run(last_failed: int) -> dict:
+        # 10 episodes end in the first 100 iterations, all failed; 10 in the last 100 of 400,
+        # `last_failed` of them failed.
+        failures = [(10 * k, 1.0) for k in range(1, 11)]
+        failures += [(300 + 10 * k, float(k <= last_failed)) for k in range(1, 11)]
+        return failure_rate_change(failures, last_iteration=400, span=100)
+
+    change = run(last_failed=2)
+    assert change["first"]["iterations"] == [1, 100] and change["last"]["iterations"] == [301, 400]
+    assert (change["first"]["episodes"], change["first"]["rate"]) == (10, 1.0)
+    assert (change["last"]["episodes"], change["last"]["rate"]) == (10, 0.2)
+    assert change["first"]["ci95"] == pytest.approx([0.7225, 1.0], abs=1e-4)
+    assert change["last"]["ci95"] == pytest.approx([0.0567, 0.5098], abs=1e-4)
+    assert change["falls"] is True
+    # 5 of 10: the intervals (0.24-0.76 against 0.72-1) overlap, so the fall is not shown.
+    assert run(last_failed=5)["falls"] is False
+
+
+def test_fig3_change_is_undecided_while_the_windows_overlap():
+    from pushdqn.learning import failure_rate_change
+
+    failures = [(10 * k, 1.0) for k in range(1, 16)]
+    change = failure_rate_change(failures, last_iteration=150, span=100)
+    assert change["falls"] is None
+    assert change["last"]["iterations"] == [51, 150] and change["last"]["episodes"] == 10
+    assert failure_rate_change([], last_iteration=400, span=100)["falls"] is None
+    s = learning_summary(*logs(), window=3)
+    assert s["fig3_change"]["falls"] is None and s["fig3_change"]["first"]["episodes"] == 2
+    assert set(s["lower_threshold_fig3_change"]) == {"0.3", "0.4", "0.5", "0.6"}
