@@ -1,10 +1,11 @@
 """What a Push-DQN run learned: greedy against exploratory pushes per window of iterations, the
 episodes' success rate, the Fig. 3 failure-rate curve, and Fig. 3's test (the failure rate of
 the last 2,000 iterations against the first 2,000, with 95 % intervals: `fig3_change`, also at
-lower thresholds on M), from the run's logs.
+lower thresholds on M), from the run's logs. `--until N` reads only the first N iterations (to
+compare runs over the same span) and then draws no figures.
 
     .venv/bin/python benchmarks/pushdqn_learning.py --run data/runs/train-pushdqn/<run>
-        [--window 500] [--out benchmarks/results/pushdqn_learning_cpu.json]
+        [--window 500] [--until N] [--out benchmarks/results/pushdqn_learning_cpu.json]
 
 Writes learning.png and failure_rate_lower.png (Fig. 3 at lower thresholds on M) and refreshes
 failure_rate.png beside the logs; prints the JSON. Works on a run still in progress. Nothing is
@@ -36,21 +37,32 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--run", type=Path, required=True, help="a train-pushdqn run folder")
     parser.add_argument("--window", type=int, default=500, help="iterations per window")
+    parser.add_argument("--until", type=int, default=None, help="only the first N iterations")
     parser.add_argument("--out", type=Path, default=None)
     args = parser.parse_args()
     iterations = read_jsonl(args.run / ITERATIONS_LOG)
     episodes = read_jsonl(args.run / EPISODES_LOG)
     if not iterations:
         raise SystemExit(f"{args.run / ITERATIONS_LOG} is missing or empty: is it a train run?")
+    if args.until is not None:
+        iterations = [r for r in iterations if r["iteration"] <= args.until]
+        episodes = [e for e in episodes if e["iteration"] <= args.until]
     summary = {"run": str(args.run), **learning_summary(iterations, episodes, args.window)}
-    plot_learning(summary, args.run / "learning.png")
-    plot_failure_rate(episodes, FAILURE_WINDOW, args.run / "failure_rate.png")
-    plot_lower_threshold_failures(
-        iterations, episodes, FAILURE_WINDOW, args.run / "failure_rate_lower.png"
-    )
+    if args.until is not None:
+        summary["until"] = args.until
+    else:
+        _plot(args.run, summary, iterations, episodes)
     print(json.dumps(summary, indent=2))
     if args.out:
         write_json_atomic(args.out, summary)
+
+
+def _plot(run: Path, summary: dict, iterations: list[dict], episodes: list[dict]) -> None:
+    plot_learning(summary, run / "learning.png")
+    plot_failure_rate(episodes, FAILURE_WINDOW, run / "failure_rate.png")
+    plot_lower_threshold_failures(
+        iterations, episodes, FAILURE_WINDOW, run / "failure_rate_lower.png"
+    )
 
 
 if __name__ == "__main__":
