@@ -25,6 +25,7 @@ from typing import Any
 from pipelines import cache, code
 from pipelines.config import to_plain
 from pipelines.errors import StageError
+from pipelines.extent import extended_state, extent_of, longer_message
 
 log = logging.getLogger("pipelines")
 
@@ -67,6 +68,11 @@ class Stage:
     # "section.key"s that change how a stage runs but not what it outputs (e.g. worker counts):
     # left out of the fingerprint, so a run resumes whatever their value.
     unfingerprinted: tuple[str, ...] = ()
+    # Numeric "section.key"s a finished run can be continued to (training iterations): left out
+    # of the fingerprint, so asking for more resumes the same folder and the stage continues from
+    # its checkpoint; asking for less than a finished run reached is refused. Their values are
+    # part of the run's `identity`, which downstream stages are fingerprinted with.
+    extendable: tuple[str, ...] = ()
     # Third-party distributions whose installed version can change what the stage writes
     # (geometry, physics, rendering, training numerics): fingerprinted and recorded in the lock,
     # so an upgrade that changes outputs never reuses a run made before it.
@@ -143,10 +149,19 @@ class PlannedStage:
     code: dict[str, str] = dataclasses.field(default_factory=dict)  # module -> source sha256
     inputs: dict[str, Any] = dataclasses.field(default_factory=dict)
     packages: dict[str, str] = dataclasses.field(default_factory=dict)  # distribution -> version
+    extent: dict[str, Any] = dataclasses.field(default_factory=dict)  # extendable key -> value
 
     @property
     def name(self) -> str:
         return self.stage.name
+
+    @property
+    def identity(self) -> str:
+        """What downstream stages are fingerprinted with: the run's fingerprint and, for a stage
+        with extendable keys, their values (a run trained on is a new result in the same folder)."""
+        if not self.extent:
+            return self.fingerprint
+        return cache.sha256_text(cache.canonical_json([self.fingerprint, self.extent]))
 
 
 def config_section(config: Any, keys: Iterable[str], skip: Iterable[str] = ()) -> dict[str, Any]:
@@ -181,20 +196,29 @@ def plan_stage(registry: StageRegistry, config: Any, name: str) -> list[PlannedS
     def visit(stage_name: str, cfg: Any) -> PlannedStage:
         stage = registry[stage_name]
         up_cfg = stage.upstream_config(cfg) if stage.upstream_config else cfg
-        upstream = {up: visit(up, up_cfg).fingerprint for up in stage.upstream}
+        upstream = {up: visit(up, up_cfg).identity for up in stage.upstream}
         if stage.config_upstream:
             for up_name, (up, extra_cfg) in stage.config_upstream(cfg).items():
-                upstream[up_name] = visit(up, extra_cfg).fingerprint
+                upstream[up_name] = visit(up, extra_cfg).identity
         code_versions = stage.code()
         inputs = dict(stage.inputs(cfg)) if stage.inputs else {}
         packages = cache.package_versions(stage.packages)
-        section = config_section(cfg, stage.config_keys, stage.unfingerprinted)
+        skip = stage.unfingerprinted + stage.extendable
+        section = config_section(cfg, stage.config_keys, skip)
         fp = cache.fingerprint(stage.name, section, upstream, code_versions, inputs, packages)
+        extent = extent_of(stage.name, stage.extendable, cfg)
         key = (stage.name, fp)
         if key in seen:
+            if seen[key].extent != extent:
+                raise StageError(
+                    f"one plan asks for {stage.name} run {seen[key].run_dir} with "
+                    f"{seen[key].extent} and with {extent}: run them one at a time"
+                )
             return seen[key]
         run_dir = Path(cfg.run_root) / stage.name / fp[:FINGERPRINT_DIR_CHARS]
         state, lock, progress = _state_of(run_dir, fp)
+        if state == "complete" and extent:
+            state = extended_state(lock, extent)
         planned = PlannedStage(
             stage,
             fp,
@@ -207,6 +231,7 @@ def plan_stage(registry: StageRegistry, config: Any, name: str) -> list[PlannedS
             code_versions,
             inputs,
             packages,
+            extent,
         )
         seen[key] = planned
         order.append(planned)
@@ -222,6 +247,8 @@ def describe(planned: PlannedStage) -> str:
     if planned.state != "complete" and planned.progress:
         p = planned.progress
         text += f"  ({p['done']}/{p['total']} {p['unit']})"
+    if planned.state in ("shorter", "longer"):
+        text += "  asked: " + ", ".join(f"{k}={v}" for k, v in planned.extent.items())
     return text
 
 
@@ -340,21 +367,27 @@ def run_stage(
         upstream_dirs = {up: done_dirs[fp] for up, fp in planned.upstream.items()}
         if planned.state == "complete" and not rerun:
             echo(f"skip {planned.name}: complete with the same fingerprint ({planned.run_dir})")
-            done_dirs[planned.fingerprint] = planned.run_dir
+            done_dirs[planned.identity] = planned.run_dir
             if not dry_run:
                 _write_card(planned, upstream_dirs, replace=False)
             continue
-        verb = {"missing": "run", "complete": "rerun (--force)"}.get(planned.state, "resume")
+        if planned.state == "longer" and not rerun:
+            raise StageError(
+                longer_message(planned.name, planned.run_dir, planned.lock, planned.extent)
+            )
+        verb = {"missing": "run", "complete": "rerun (--force)", "shorter": "extend"}.get(
+            planned.state, "resume"
+        )
         if rerun and planned.state != "complete":
             verb = "rerun (--force)"
         if dry_run:
             echo(f"would {verb} {planned.name} -> {planned.run_dir}")
-            done_dirs[planned.fingerprint] = planned.run_dir
+            done_dirs[planned.identity] = planned.run_dir
             continue
         echo(f"{verb} {planned.name} -> {planned.run_dir}")
         _execute(planned, upstream_dirs, force=rerun)
         _write_card(planned, upstream_dirs, replace=True)
-        done_dirs[planned.fingerprint] = planned.run_dir
+        done_dirs[planned.identity] = planned.run_dir
     return plan
 
 

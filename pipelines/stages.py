@@ -175,6 +175,8 @@ STAGES = StageRegistry(
                 "pushdqn.plot_every",
                 *DATAGEN_PLACE,
             ),
+            # More iterations continue a run from its checkpoint (pushdqn.train resumes exactly).
+            extendable=("pushdqn.iterations",),
             packages=PUSHING_PACKAGES,
             entry="pushdqn.stage:run_train",
             upstream_config=_objects_of_pushdqn,

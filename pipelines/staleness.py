@@ -36,9 +36,10 @@ def _latest_complete_lock(planned: PlannedStage) -> tuple[Path, dict] | None:
 def stale_reasons(planned: PlannedStage) -> tuple[Path, list[str]] | None:
     """Why a stage that is not complete cannot reuse its latest complete run: that run's folder
     and what differs between it and the plan (package versions, config keys, upstream runs, code,
-    inputs). None when the stage is complete or has no complete run to compare with."""
-    if planned.state == "complete":
-        return None
+    inputs). None when the stage is complete, has a run of its own fingerprint that went less or
+    further than asked (its extendable keys), or has no complete run to compare with."""
+    if planned.state in ("complete", "shorter", "longer"):
+        return None  # the run is there; only how far it went differs (see describe)
     previous = _latest_complete_lock(planned)
     if previous is None:
         return None
@@ -53,7 +54,7 @@ def stale_reasons(planned: PlannedStage) -> tuple[Path, list[str]] | None:
             old, new = old_packages.get(name, "-"), planned.packages.get(name, "-")
             if old != new:
                 reasons.append(f"{name} {old} -> {new}")
-    skip = set(planned.stage.unfingerprinted)
+    skip = set(planned.stage.unfingerprinted + planned.stage.extendable)
     old_config = _flatten(lock.get("config", {}))
     new_config = _flatten(config_section(planned.config, planned.stage.config_keys))
     for key in sorted(set(old_config) | set(new_config)):

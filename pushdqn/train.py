@@ -34,6 +34,7 @@ from pushdqn.baselines import BASELINES
 from pushdqn.checkpoint import load_checkpoint, save_checkpoint
 from pushdqn.config import PushDQNConfig
 from pushdqn.env import PushEnv
+from pushdqn.errors import PushDQNError
 from pushdqn.policy import PushQNet
 from pushdqn.replay import PrioritizedReplay, StateStore, Transition
 from pushdqn.reward import q_target
@@ -141,7 +142,9 @@ def train(
     stop_after: int = 0,
 ) -> dict:
     """Train in `env` (its scorer thresholds set by the caller); resume from run_dir's last
-    checkpoint. `stop_after` > 0 returns after that iteration (tests stand it in for a kill)."""
+    checkpoint, also a finished run's when more iterations are asked (the run continues as if it
+    had been asked for them from the start). `stop_after` > 0 returns after that iteration (tests
+    stand it in for a kill)."""
     from pushdqn.plots import plot_failure_rate
 
     run_dir = Path(run_dir)
@@ -167,6 +170,13 @@ def train(
         rng.bit_generator.state = state["rng"]["numpy"]
         torch.set_rng_state(state["rng"]["torch"])
         iteration, episode, state_id = state["iteration"], state["episode"], state["state_id"]
+        if iteration > cfg.iterations:
+            raise PushDQNError(
+                f"{ckpt} is at iteration {iteration}, past the {cfg.iterations} asked "
+                "(pushdqn.iterations): a run keeps only its last state. Ask for "
+                f"pushdqn.iterations={iteration} or more (more continues the run), or pass "
+                "--force to train anew (its iterations are lost)"
+            )
         if state["env"] is not None:
             obs, _ = env.set_state(state["env"])
         replay.collect_garbage()

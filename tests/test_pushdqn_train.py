@@ -77,6 +77,22 @@ def test_stopped_training_resumes_with_the_same_actions_and_losses(env, tmp_path
     assert load_checkpoint(tmp_path / "resumed" / "checkpoints" / "last.pt")["iteration"] == 6
 
 
+def test_a_finished_run_asked_for_more_continues_as_one_long_run(env, tmp_path):
+    from pushdqn.errors import PushDQNError
+
+    full = tmp_path / "full"
+    train(env, full, CFG, seed=0, log=LOG)
+    short = tmp_path / "extended"
+    assert train(env, short, replace(CFG, iterations=4), seed=0, log=LOG)["iterations"] == 4
+    assert train(env, short, CFG, seed=0, log=LOG)["iterations"] == 6
+    a, b = _log(full), _log(short)
+    assert [r["action"] for r in a] == [r["action"] for r in b]
+    assert [r["loss"] for r in a] == [r["loss"] for r in b]
+    # Asking for fewer iterations than the checkpoint holds is refused, with the fix.
+    with pytest.raises(PushDQNError, match="past the 5 asked.*pushdqn.iterations=6 or more"):
+        train(env, short, replace(CFG, iterations=5), seed=0, log=LOG)
+
+
 def test_updates_on_a_fixed_batch_reduce_the_loss(tmp_path):
     torch.manual_seed(0)
     store = StateStore(tmp_path)

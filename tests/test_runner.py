@@ -751,3 +751,77 @@ def test_the_decomposition_does_not_follow_the_dataset_settings():
         "datagen.stage",
     }
     assert not unrelated & objects
+
+
+# --------------------------------------------------------------------------- extendable keys
+
+
+def test_asking_for_more_iterations_continues_the_run_and_remakes_what_used_it(tmp_path):
+    calls: list[tuple[str, int]] = []
+
+    def train(ctx):
+        # A resumable trainer: one line per iteration, continuing from the lines already there.
+        log = ctx.run_dir / "iterations.txt"
+        done = len(log.read_text().splitlines()) if log.exists() else 0
+        calls.append(("train", done))
+        with log.open("a") as f:
+            for i in range(done + 1, ctx.config.pushdqn.iterations + 1):
+                f.write(f"{i}\n")
+
+    def bench(ctx):
+        calls.append(("bench", len((ctx.upstream["train"] / "iterations.txt").read_text().split())))
+
+    registry = StageRegistry(
+        [
+            Stage(
+                "train",
+                "t",
+                entry=train,
+                config_keys=("pushdqn",),
+                extendable=("pushdqn.iterations",),
+            ),
+            Stage("bench", "b", upstream=("train",), entry=bench),
+        ]
+    )
+
+    def cfg(iterations: int) -> Config:
+        return smoke(tmp_path, f"pushdqn.iterations={iterations}")
+
+    lines: list[str] = []
+    first = run_stage(registry, cfg(3), "bench", echo=lines.append)
+    assert calls == [("train", 0), ("bench", 3)]
+    run_stage(registry, cfg(3), "bench", echo=lines.append)
+    assert len(calls) == 2  # both complete
+    # More iterations: the same folder, continued from where it stopped; the benchmark anew.
+    plan = plan_stage(registry, cfg(5), "bench")
+    assert plan[0].state == "shorter" and plan[0].run_dir == first[0].run_dir
+    assert plan[0].fingerprint == first[0].fingerprint
+    assert plan[0].identity != first[0].identity and plan[1].run_dir != first[1].run_dir
+    assert "asked: pushdqn.iterations=5" in runner.describe(plan[0])
+    lines.clear()
+    run_stage(registry, cfg(5), "bench", echo=lines.append)
+    assert calls[2:] == [("train", 3), ("bench", 5)]
+    assert lines[0] == f"extend train -> {first[0].run_dir}"
+    assert (first[0].run_dir / "iterations.txt").read_text().split() == list("12345")
+    lock = read_lock(first[0].run_dir)
+    assert (lock["status"], lock["config"]["pushdqn"]["iterations"]) == ("complete", 5)
+    # Fewer than the run reached: refused (it keeps only its last state), until --force.
+    assert plan_stage(registry, cfg(4), "train")[0].state == "longer"
+    with pytest.raises(StageError, match=r"pushdqn.iterations=5, past the pushdqn.iterations=4"):
+        run_stage(registry, cfg(4), "bench", echo=lines.append)
+    assert len(calls) == 4
+    run_stage(registry, cfg(4), "train", force=True, echo=lines.append)
+    assert calls[4] == ("train", 0)
+    assert read_lock(first[0].run_dir)["config"]["pushdqn"]["iterations"] == 4
+
+
+def test_train_pushdqn_iterations_are_extendable_and_downstream_follows_them(tmp_path):
+    def plans(iterations: int) -> dict[str, runner.PlannedStage]:
+        cfg = smoke(tmp_path, f"pushdqn.iterations={iterations}")
+        return {p.name: p for p in plan_stage(STAGES, cfg, "eval-pushdqn")}
+
+    a, b = plans(100), plans(200)
+    assert a["train-pushdqn"].fingerprint == b["train-pushdqn"].fingerprint
+    assert a["train-pushdqn"].identity != b["train-pushdqn"].identity
+    assert a["eval-pushdqn"].fingerprint != b["eval-pushdqn"].fingerprint
+    assert a["train-maskrg"].identity == a["train-maskrg"].fingerprint  # nothing extendable
