@@ -54,20 +54,25 @@ def policy_spec(spec: str, dqn_checkpoint: Path | None = None) -> PolicySpec:
         return PolicySpec(spec, "dqn", "Push-DQN", Path(dqn_checkpoint))
     if spec.startswith("dqn:"):
         path = Path(spec[4:]).expanduser()
-        check_q_checkpoint(path, spec)
+        state = check_q_checkpoint(path, spec)
         # Named by content: a retrained or overwritten last.pt gets a folder of its own.
         slug = f"dqn-{file_sha256(path)[:8]}"
-        return PolicySpec(spec, slug, f"Push-DQN ({path.parent.parent.name})", path)
+        # The paper's M1 and M2 differ in the thresholds they were trained at: say which.
+        condition = state.get("config", {}).get("condition")
+        trained = f"Condition {condition}, " if condition is not None else ""
+        label = f"Push-DQN ({trained}{state.get('iteration', 0):,} it., {path.parent.parent.name})"
+        return PolicySpec(spec, slug, label, path)
     names = ", ".join([*BASELINES, "dqn", "dqn:CHECKPOINT"])
     raise BenchmarkError(f"unknown policy {spec!r}: use one of {names}")
 
 
-def check_q_checkpoint(path: Path, spec: str) -> None:
-    """Fail here, not in a worker: the file must be a current train-pushdqn checkpoint."""
+def check_q_checkpoint(path: Path, spec: str) -> dict:
+    """Fail here, not in a worker: the file must be a current train-pushdqn checkpoint. Returns
+    what it holds."""
     from pushdqn.checkpoint import load_checkpoint
 
     try:
-        load_checkpoint(path)
+        return load_checkpoint(path)
     except CheckpointError as exc:
         raise CheckpointError(f"policy {spec!r}: {exc}") from None
 

@@ -259,6 +259,16 @@ def _episode(out: Path, slug: str, episode: int) -> dict:
     return {k: v for k, v in json.loads(path.read_text()).items() if k not in ("seconds", "seed")}
 
 
+def test_a_dqn_checkpoint_is_labelled_with_the_condition_it_was_trained_at(tmp_path):
+    from pushdqn.checkpoint import save_checkpoint
+    from pushdqn.policy import PushQNet
+
+    ckpt = tmp_path / "m2run" / "checkpoints" / "last.pt"
+    state = {"net": PushQNet("light").state_dict(), "trunk": "light", "iteration": 10_000}
+    save_checkpoint(ckpt, {**state, "config": {"condition": 3}})
+    assert policy_spec(f"dqn:{ckpt}").label == "Push-DQN (Condition 3, 10,000 it., m2run)"
+
+
 def test_a_deterministic_dqn_policy_runs_once_per_heap(heaps_dir, frozen_blocks_run, tmp_path):
     import torch
 
@@ -270,6 +280,7 @@ def test_a_deterministic_dqn_policy_runs_once_per_heap(heaps_dir, frozen_blocks_
     save_checkpoint(ckpt, {"net": PushQNet("light").state_dict(), "trunk": "light", "iteration": 0})
     cfg = _cfg(heaps_dir, policies=(f"dqn:{ckpt}",), cells=("task1:2",), episodes=5, max_pushes=2)
     (spec,) = [policy_spec(p) for p in cfg.policies]
+    assert spec.label == "Push-DQN (0 it., run)"  # no config saved: no condition to name
     jobs, copies = plan(cfg, [spec], 0)
     assert [j.episode for j in jobs] == [0, 1] and len(copies) == 5
     summary = _run(cfg, OracleFactory(frozen_blocks_run, 2), tmp_path / "eval")
