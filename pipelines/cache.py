@@ -106,12 +106,35 @@ def exclusive_run(run_dir: Path, stage: str) -> Iterator[None]:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
             raise StageError(
-                f"stage '{stage}' is already running in another process ({run_dir}). "
-                "Wait for it to finish, or stop it, then run again."
+                f"stage '{stage}' is already running in another process ({run_dir}), or a "
+                "downstream stage is reading the run. Wait for it to finish, or stop it, then "
+                "run again."
             ) from None
         yield
     finally:
         os.close(fd)
+
+
+@contextmanager
+def shared_use(run_dirs: Iterable[Path]) -> Iterator[None]:
+    """Hold a shared lock on the upstream run folders a stage reads, so that no other process
+    reruns (--force) or continues (extendable keys) one of them under it: exclusive_run is
+    refused while any reader holds its folder. Readers do not exclude each other."""
+    fds: list[int] = []
+    try:
+        for run_dir in run_dirs:
+            fd = os.open(Path(run_dir) / ".runlock", os.O_RDWR | os.O_CREAT, 0o644)
+            fds.append(fd)
+            try:
+                fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+            except BlockingIOError:
+                raise StageError(
+                    f"{run_dir} is being run in another process; wait for it to finish"
+                ) from None
+        yield
+    finally:
+        for fd in fds:
+            os.close(fd)
 
 
 __all__ = ["canonical_json", "fingerprint", "package_versions", "read_json", "write_json_atomic"]

@@ -69,22 +69,7 @@ def _cmd_status(args: argparse.Namespace) -> int:
     rows = runner.status(STAGES, _load(args))
     stale = {r.name: staleness.stale_reasons(r) for r in rows}
     if args.json:
-        out = [
-            {
-                "stage": r.name,
-                "state": r.state,
-                "fingerprint": r.fingerprint,
-                "run_dir": str(r.run_dir),
-                "progress": r.progress,
-                "packages": r.packages,
-                "stale": (
-                    {"latest_run": str(stale[r.name][0]), "differs_in": stale[r.name][1]}
-                    if stale[r.name]
-                    else None
-                ),
-            }
-            for r in rows
-        ]
+        out = [staleness.status_record(r, stale[r.name]) for r in rows]
         print(json.dumps(out, indent=2))
         return 0
     for r in rows:
@@ -295,7 +280,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_run)
 
     p = sub.add_parser(
-        "status", help="every stage's state for a config: missing, partial, complete"
+        "status",
+        help="every stage's state for a config: missing, partial, complete (shorter / longer: "
+        "a run with fewer / more training iterations than asked)",
     )
     p.add_argument("--json", action="store_true", help="machine-readable output")
     _add_config_args(p)

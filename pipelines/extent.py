@@ -27,7 +27,10 @@ def extent_of(stage: str, keys: tuple[str, ...], config: Any) -> dict[str, Any]:
     extent = {key: dotted(config, key) for key in keys}
     for key, value in extent.items():
         if isinstance(value, bool) or not isinstance(value, int | float):
-            raise StageError(f"stage '{stage}': extendable key {key} is {value!r}, not a number")
+            raise StageError(
+                f"stage '{stage}': extendable key {key} is {value!r}, not a number: only a "
+                "counted budget (iterations, steps) can be continued; set it to a number"
+            )
     return extent
 
 
@@ -43,9 +46,10 @@ def extended_state(lock: dict, extent: dict[str, Any]) -> str:
 def longer_message(stage: str, run_dir: Path, lock: dict | None, extent: dict[str, Any]) -> str:
     config = (lock or {}).get("config", {})
     reached = ", ".join(f"{k}={dotted(config, k)}" for k in extent)
-    asked = ", ".join(f"{k}={v}" for k, v in extent.items())
+    asked = " ".join(f"--set {k}={v}" for k, v in extent.items())
     return (
-        f"{run_dir} is a complete {stage} run with {reached}, past the {asked} asked; it keeps "
-        "only its last state. Ask for as much or more (more continues it), or pass --force to "
-        "run it anew with what you asked (what it reached is lost)"
+        f"{run_dir} is a complete {stage} run with {reached}, past the {asked.replace('--set ', '')} "
+        f"asked; it keeps only its last state. Ask for as much or more (more continues it), or "
+        f"run it anew with what you asked, which loses what it reached: "
+        f"`pipelines run {stage} --force {asked}` (with your other options)"
     )

@@ -98,6 +98,13 @@ class Stage:
     def __post_init__(self) -> None:
         if not self.entry:
             raise ValueError(f"stage '{self.name}' has no entry (module:function or a callable)")
+        for key in self.extendable:
+            section, _, name = key.partition(".")
+            if section not in self.config_keys or not name or "." in name:
+                raise ValueError(
+                    f"stage '{self.name}': extendable key {key!r} must be 'section.key' with "
+                    f"the section among its config_keys {self.config_keys}"
+                )
 
     def resolve_entry(self) -> Callable[[StageContext], None]:
         if callable(self.entry):
@@ -143,7 +150,9 @@ class PlannedStage:
     run_dir: Path
     config: Any  # the config this stage is resolved with
     upstream: dict[str, str]  # upstream name -> fingerprint
-    state: str  # missing / partial / failed / interrupted / complete
+    # missing / partial / failed / interrupted / complete; for a complete run with extendable
+    # keys also shorter (to be continued) / longer (went past what is asked: refused)
+    state: str
     progress: dict | None = None
     lock: dict | None = None
     code: dict[str, str] = dataclasses.field(default_factory=dict)  # module -> source sha256
@@ -265,6 +274,7 @@ def _write_lock(planned: PlannedStage, **fields: Any) -> dict:
         "code_version": planned.code,
         "packages": planned.packages,
         "inputs": planned.inputs,
+        **({"identity": planned.identity, "extent": planned.extent} if planned.extent else {}),
         **fields,
     }
     cache.write_json_atomic(planned.run_dir / "lock.json", lock)
@@ -300,6 +310,8 @@ def _execute(planned: PlannedStage, upstream_dirs: dict[str, Path], force: bool)
             pid=os.getpid(),
             host=socket.gethostname(),
         )
+        if planned.extent:  # how far each completion went (an extended run is complete again)
+            base["completions"] = list(previous.get("completions", []))
         _write_lock(planned, **base)
         handler = logging.FileHandler(planned.run_dir / "log.txt", encoding="utf-8")
         handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
@@ -336,6 +348,8 @@ def _execute(planned: PlannedStage, upstream_dirs: dict[str, Path], force: bool)
             root.removeHandler(handler)
             handler.close()
         duration = time.time() - started
+        if planned.extent:
+            base["completions"].append({"extent": planned.extent, "ended_at": _now()})
         _write_lock(
             planned,
             **{
@@ -372,9 +386,12 @@ def run_stage(
                 _write_card(planned, upstream_dirs, replace=False)
             continue
         if planned.state == "longer" and not rerun:
-            raise StageError(
-                longer_message(planned.name, planned.run_dir, planned.lock, planned.extent)
-            )
+            message = longer_message(planned.name, planned.run_dir, planned.lock, planned.extent)
+            if not dry_run:
+                raise StageError(message)
+            echo(f"would refuse {planned.name}: {message}")
+            done_dirs[planned.identity] = planned.run_dir
+            continue
         verb = {"missing": "run", "complete": "rerun (--force)", "shorter": "extend"}.get(
             planned.state, "resume"
         )
@@ -385,7 +402,8 @@ def run_stage(
             done_dirs[planned.identity] = planned.run_dir
             continue
         echo(f"{verb} {planned.name} -> {planned.run_dir}")
-        _execute(planned, upstream_dirs, force=rerun)
+        with cache.shared_use(upstream_dirs.values()):
+            _execute(planned, upstream_dirs, force=rerun)
         _write_card(planned, upstream_dirs, replace=True)
         done_dirs[planned.identity] = planned.run_dir
     return plan

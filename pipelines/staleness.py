@@ -75,3 +75,18 @@ def stale_reasons(planned: PlannedStage) -> tuple[Path, list[str]] | None:
             if old_inputs.get(key) != planned.inputs.get(key):
                 reasons.append(f"input {key} changed")
     return run_dir, reasons
+
+
+def status_record(planned: PlannedStage, stale: tuple[Path, list[str]] | None) -> dict[str, Any]:
+    """One stage of `pipelines status --json`."""
+    return {
+        "stage": planned.name,
+        "state": planned.state,
+        "fingerprint": planned.fingerprint,
+        "identity": planned.identity,  # what downstream stages are fingerprinted with
+        "extent": planned.extent or None,  # the extendable keys asked for
+        "run_dir": str(planned.run_dir),
+        "progress": planned.progress,
+        "packages": planned.packages,
+        "stale": {"latest_run": str(stale[0]), "differs_in": stale[1]} if stale else None,
+    }

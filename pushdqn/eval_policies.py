@@ -51,19 +51,25 @@ def policy_spec(spec: str, dqn_checkpoint: Path | None = None) -> PolicySpec:
                 "policy 'dqn' needs a trained Q-network: run it through `pipelines run "
                 "eval-pushdqn` (which trains one) or name one as 'dqn:PATH/TO/last.pt'"
             )
-        return PolicySpec(spec, "dqn", "Push-DQN", Path(dqn_checkpoint))
+        path = Path(dqn_checkpoint)
+        return PolicySpec(spec, "dqn", _dqn_label(check_q_checkpoint(path, spec)), path)
     if spec.startswith("dqn:"):
         path = Path(spec[4:]).expanduser()
         state = check_q_checkpoint(path, spec)
         # Named by content: a retrained or overwritten last.pt gets a folder of its own.
         slug = f"dqn-{file_sha256(path)[:8]}"
-        # The paper's M1 and M2 differ in the thresholds they were trained at: say which.
-        condition = state.get("config", {}).get("condition")
-        trained = f"Condition {condition}, " if condition is not None else ""
-        label = f"Push-DQN ({trained}{state.get('iteration', 0):,} it., {path.parent.parent.name})"
-        return PolicySpec(spec, slug, label, path)
+        return PolicySpec(spec, slug, _dqn_label(state, path.parent.parent.name), path)
     names = ", ".join([*BASELINES, "dqn", "dqn:CHECKPOINT"])
     raise BenchmarkError(f"unknown policy {spec!r}: use one of {names}")
+
+
+def _dqn_label(state: dict, run: str = "") -> str:
+    """ "Push-DQN (Condition 3, 10,000 it., run)": the paper's M1 and M2 differ in the thresholds
+    they were trained at, so a table row says which, and how long it trained."""
+    condition = state.get("config", {}).get("condition")
+    parts = [f"Condition {condition}"] if condition is not None else []
+    parts += [f"{state.get('iteration', 0):,} it."] + ([run] if run else [])
+    return f"Push-DQN ({', '.join(parts)})"
 
 
 def check_q_checkpoint(path: Path, spec: str) -> dict:

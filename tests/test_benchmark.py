@@ -267,6 +267,8 @@ def test_a_dqn_checkpoint_is_labelled_with_the_condition_it_was_trained_at(tmp_p
     state = {"net": PushQNet("light").state_dict(), "trunk": "light", "iteration": 10_000}
     save_checkpoint(ckpt, {**state, "config": {"condition": 3}})
     assert policy_spec(f"dqn:{ckpt}").label == "Push-DQN (Condition 3, 10,000 it., m2run)"
+    # The stage's own run (policy "dqn") is labelled the same way, without the folder.
+    assert policy_spec("dqn", ckpt).label == "Push-DQN (Condition 3, 10,000 it.)"
 
 
 def test_a_deterministic_dqn_policy_runs_once_per_heap(heaps_dir, frozen_blocks_run, tmp_path):

@@ -99,6 +99,11 @@ def test_status_json_all_missing(tmp_path, capsys):
         assert len(row["fingerprint"]) == 64
         assert Path(row["run_dir"]).parent == runs(tmp_path) / row["stage"]
     assert list(tmp_path.iterdir()) == []
+    by_stage = {r["stage"]: r for r in rows}
+    train, datagen = by_stage["train-pushdqn"], by_stage["datagen"]
+    assert train["extent"] == {"pushdqn.iterations": 40_000}  # the paper's, extendable
+    assert train["identity"] != train["fingerprint"]
+    assert (datagen["extent"], datagen["identity"]) == (None, datagen["fingerprint"])
 
 
 def test_status_text_shows_partial_progress(tmp_path, capsys):

@@ -770,6 +770,10 @@ def test_asking_for_more_iterations_continues_the_run_and_remakes_what_used_it(t
 
     def bench(ctx):
         calls.append(("bench", len((ctx.upstream["train"] / "iterations.txt").read_text().split())))
+        # While it reads the run, no other process may continue or rerun it.
+        with pytest.raises(StageError, match="a downstream stage is reading"):
+            with cache.exclusive_run(ctx.upstream["train"], "train"):
+                pass
 
     registry = StageRegistry(
         [
@@ -805,14 +809,36 @@ def test_asking_for_more_iterations_continues_the_run_and_remakes_what_used_it(t
     assert (first[0].run_dir / "iterations.txt").read_text().split() == list("12345")
     lock = read_lock(first[0].run_dir)
     assert (lock["status"], lock["config"]["pushdqn"]["iterations"]) == ("complete", 5)
-    # Fewer than the run reached: refused (it keeps only its last state), until --force.
+    assert lock["extent"] == {"pushdqn.iterations": 5} and lock["identity"] == plan[0].identity
+    assert [c["extent"]["pushdqn.iterations"] for c in lock["completions"]] == [3, 5]
+    assert read_lock(plan[1].run_dir)["upstream"] == {"train": plan[0].identity}
+    # Fewer than the run reached: refused (it keeps only its last state), also when a downstream
+    # stage is the target; the message names the command that trains anew.
     assert plan_stage(registry, cfg(4), "train")[0].state == "longer"
-    with pytest.raises(StageError, match=r"pushdqn.iterations=5, past the pushdqn.iterations=4"):
+    with pytest.raises(
+        StageError,
+        match=r"pushdqn.iterations=5, past the pushdqn.iterations=4 .*"
+        r"`pipelines run train --force --set pushdqn.iterations=4`",
+    ):
         run_stage(registry, cfg(4), "bench", echo=lines.append)
+    assert len(calls) == 4
+    lines.clear()
+    run_stage(registry, cfg(4), "bench", dry_run=True, echo=lines.append)
+    assert lines[0].startswith("would refuse train:") and lines[1].startswith("would run bench")
+    lines.clear()
+    run_stage(registry, cfg(7), "bench", dry_run=True, echo=lines.append)
+    assert lines[0] == f"would extend train -> {first[0].run_dir}"
     assert len(calls) == 4
     run_stage(registry, cfg(4), "train", force=True, echo=lines.append)
     assert calls[4] == ("train", 0)
     assert read_lock(first[0].run_dir)["config"]["pushdqn"]["iterations"] == 4
+
+
+def test_an_extendable_key_must_be_a_key_of_a_section_the_stage_reads():
+    with pytest.raises(ValueError, match="extendable key 'maskrg.epochs'"):
+        Stage("t", "t", entry=noop, config_keys=("pushdqn",), extendable=("maskrg.epochs",))
+    with pytest.raises(ValueError, match="'section.key'"):
+        Stage("t", "t", entry=noop, config_keys=("seed",), extendable=("seed",))
 
 
 def test_train_pushdqn_iterations_are_extendable_and_downstream_follows_them(tmp_path):
@@ -824,4 +850,4 @@ def test_train_pushdqn_iterations_are_extendable_and_downstream_follows_them(tmp
     assert a["train-pushdqn"].fingerprint == b["train-pushdqn"].fingerprint
     assert a["train-pushdqn"].identity != b["train-pushdqn"].identity
     assert a["eval-pushdqn"].fingerprint != b["eval-pushdqn"].fingerprint
-    assert a["train-maskrg"].identity == a["train-maskrg"].fingerprint  # nothing extendable
+    assert a["eval-pushdqn"].upstream["train-pushdqn"] == a["train-pushdqn"].identity
