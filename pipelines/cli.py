@@ -361,8 +361,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--policy",
         action="append",
         default=[],
-        help="heuristic, random, vpg-heuristic or dqn:CHECKPOINT (repeatable; default: "
-        "pushdqn_eval.policies without 'dqn')",
+        help="heuristic, random, random-beside, vpg-heuristic or dqn:CHECKPOINT (repeatable; "
+        "default: pushdqn_eval.policies without 'dqn')",
     )
     p.add_argument("--checkpoint", required=True, help="Mask-RG checkpoint (the scorer)")
     p.add_argument(
@@ -377,7 +377,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--policy",
         default="heuristic",
-        help="heuristic, random, vpg-heuristic or dqn:CHECKPOINT (a train-pushdqn last.pt)",
+        help="heuristic, random, random-beside, vpg-heuristic or dqn:CHECKPOINT (a train-pushdqn "
+        "last.pt)",
     )
     p.add_argument("--checkpoint", required=True, help="Mask-RG checkpoint (the scorer)")
     where = p.add_mutually_exclusive_group()

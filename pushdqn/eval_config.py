@@ -31,7 +31,7 @@ class PushDQNEvalConfig:
     policies: tuple[str, ...] = documented(
         ("dqn", "heuristic", "random"),
         "policies: dqn (the train-pushdqn run's network), dqn:CHECKPOINT, heuristic, random, "
-        "vpg-heuristic",
+        "random-beside, vpg-heuristic",
     )
     cells: tuple[str, ...] = documented(
         ("task1:1", "task1:2", "task1:3", "task2:2"),
