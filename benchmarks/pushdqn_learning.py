@@ -22,6 +22,7 @@ sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__)
 import argparse  # noqa: E402
 import json  # noqa: E402
 
+from common.machine import machine  # noqa: E402
 from common.runlog import read_jsonl  # noqa: E402
 from pipelines.cache import write_json_atomic  # noqa: E402
 from pushdqn.learning import (  # noqa: E402
@@ -47,7 +48,18 @@ def main() -> None:
     if args.until is not None:
         iterations = [r for r in iterations if r["iteration"] <= args.until]
         episodes = [e for e in episodes if e["iteration"] <= args.until]
-    summary = {"run": str(args.run), **learning_summary(iterations, episodes, args.window)}
+    lock = (
+        json.loads((args.run / "lock.json").read_text())
+        if (args.run / "lock.json").exists()
+        else {}
+    )
+    summary = {
+        "run": str(args.run),
+        "fingerprint": lock.get("fingerprint"),
+        "code_version": lock.get("code_version"),
+        "machine": machine(),
+        **learning_summary(iterations, episodes, args.window),
+    }
     if args.until is not None:
         summary["until"] = args.until
     else:

@@ -24,21 +24,46 @@ from pushdqn.metrics import wilson_interval
 from pushdqn.reward import NO_CHANGE_REWARD
 
 
+def _changed(row: dict) -> bool:
+    # Logs before the "change" field: a push that changed nothing earned Eq. 2's -0.5.
+    return row["change"] if "change" in row else row["reward"] != NO_CHANGE_REWARD
+
+
 def _push_stats(rows: list[dict]) -> dict:
     if not rows:
         return {"pushes": 0, "no_change_rate": None, "mean_reward": None, "mean_delta_m": None}
     rewards = np.array([r["reward"] for r in rows], float)
     delta = np.array([r["score_after"] - r["score_before"] for r in rows], float)
-    # Logs before the "change" field: a push that changed nothing earned Eq. 2's -0.5.
-    unchanged = [
-        not r["change"] if "change" in r else r["reward"] == NO_CHANGE_REWARD for r in rows
-    ]
+    unchanged = [not _changed(r) for r in rows]
     return {
         "pushes": len(rows),
         "no_change_rate": float(np.mean(unchanged)),
         "mean_reward": float(rewards.mean()),
         "mean_delta_m": float(delta.mean()),
     }
+
+
+def changing_push_delta_m(rows: list[dict]) -> dict:
+    """dM of the pushes that changed the scene, greedy against exploratory, over all `rows`:
+    count, mean, its standard error and the share above 0 (does the network raise M more than
+    its exploration does?)."""
+    out = {}
+    for kind, explored in (("greedy", False), ("explored", True)):
+        d = np.array(
+            [
+                r["score_after"] - r["score_before"]
+                for r in rows
+                if r["explored"] == explored and _changed(r)
+            ],
+            float,
+        )
+        out[kind] = {
+            "pushes": len(d),
+            "mean": float(d.mean()) if len(d) else None,
+            "standard_error": float(d.std(ddof=1) / np.sqrt(len(d))) if len(d) > 1 else None,
+            "share_positive": float((d > 0).mean()) if len(d) else None,
+        }
+    return out
 
 
 LOWER_THRESHOLDS = (0.3, 0.4, 0.5, 0.6)
@@ -157,6 +182,7 @@ def learning_summary(iterations: list[dict], episodes: list[dict], window: int =
             f"{t:g}": {"episodes": len(v), "rate": _mean([f for _, f in v])}
             for t, v in lower.items()
         },
+        "changing_push_delta_m": changing_push_delta_m(iterations),
         "fig3_change": failure_rate_change(failures, last),
         "lower_threshold_fig3_change": {
             f"{t:g}": failure_rate_change(v, last) for t, v in lower.items()

@@ -131,3 +131,20 @@ def test_fig3_change_is_undecided_while_the_windows_overlap():
     s = learning_summary(*logs(), window=3)
     assert s["fig3_change"]["falls"] is None and s["fig3_change"]["first"]["episodes"] == 2
     assert set(s["lower_threshold_fig3_change"]) == {"0.3", "0.4", "0.5", "0.6"}
+
+
+def test_changing_pushes_compare_greedy_and_explored_dm():
+    from pushdqn.learning import changing_push_delta_m
+
+    iterations, _ = logs()
+    d = changing_push_delta_m(iterations)
+    # Greedy pushes that changed the scene: only iteration 3 (+0.05); explored: +0.1 and -0.05.
+    assert d["greedy"] == {
+        "pushes": 1,
+        "mean": pytest.approx(0.05),
+        "standard_error": None,
+        "share_positive": 1.0,
+    }
+    assert d["explored"]["pushes"] == 2 and d["explored"]["mean"] == pytest.approx(0.025)
+    assert d["explored"]["standard_error"] == pytest.approx(0.075)  # sd 0.106 over 2 pushes
+    assert d["explored"]["share_positive"] == 0.5
