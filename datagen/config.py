@@ -20,6 +20,7 @@ PHYSICS_BEFORE_SPEED_WORK = {
     "contact_condim": 3,
     "sleep": False,
     "rest_window_s": 0.0,
+    "rest_check_s": 0.0,
 }
 
 
@@ -105,6 +106,14 @@ class DatagenConfig:
         "the 1 mm / 1 degree rest bound instead of 3, for 27% more physics and 15 rejected "
         "attempts instead of 9 (benchmarks/results/datagen_final_noslip_2vcpu_1024.json)",
     )
+    rest_check_s: float = documented(
+        1.0,
+        "after the proof, simulate a copy of the heap this long with every body awake; a heap in "
+        "which an object moves or turns more than the two bounds below is rejected as creeping, "
+        "and the heap kept is the one before the check (0: off)",
+    )
+    rest_check_max_move_m: float = documented(1e-3, "... no object may move this far in it")
+    rest_check_max_turn_deg: float = documented(1.0, "... nor turn this far")
     contact_solimp: tuple[float, float] = documented(
         (0.9, 0.95),
         "MuJoCo solimp (dmin, dmax) of every contact: the impedance a contact reaches at zero "
@@ -135,6 +144,9 @@ class DatagenConfig:
         require_within(self, "rest_max_drift_m", 1e-6, 0.01)
         require_within(self, "rest_max_turn_deg", 1e-3, 10.0)
         require_within(self, "rest_noslip_iterations", 0, 100)
+        require_within(self, "rest_check_s", 0.0, 10.0)
+        require_within(self, "rest_check_max_move_m", 1e-6, 0.1)
+        require_within(self, "rest_check_max_turn_deg", 1e-3, 90.0)
         dmin, dmax = self.contact_solimp
         if not 0.0 < dmin <= dmax < 1.0:
             raise ValueError(

@@ -2,15 +2,16 @@
 
 from __future__ import annotations
 
+import copy
+import dataclasses
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
-from dataclasses import dataclass
 
 import mujoco
 import numpy as np
 
 from common.config_fields import params_from_config
-from datagen.scene import CompiledScene, activate, park_all, wake_all
+from datagen.scene import CompiledScene, activate, park_all, sleep_suspended, wake_all
 
 # SettleParams field -> its DatagenConfig key, where the names differ.
 _SETTLE_KEYS = {
@@ -23,7 +24,7 @@ _SETTLE_KEYS = {
 SETTLE_CHECK_EVERY = 10  # steps between velocity checks: checking costs about as much as a step
 
 
-@dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True)
 class SettleParams:
     """Named tolerances of the drop-and-settle loop (all from DatagenConfig)."""
 
@@ -38,19 +39,22 @@ class SettleParams:
     rest_max_drift_m: float
     rest_max_turn_deg: float
     rest_noslip_iterations: int
+    rest_check_s: float
+    rest_check_max_move_m: float
+    rest_check_max_turn_deg: float
 
     @classmethod
     def from_config(cls, cfg) -> SettleParams:
         return params_from_config(cls, cfg, _SETTLE_KEYS)
 
 
-@dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True)
 class HeapResult:
     """Outcome of one heap simulation."""
 
     instances: tuple[int, ...]  # instance indices in drop order
     ok: bool
-    reason: str  # "" when ok; else nan / outside_workspace / penetration / unsettled
+    reason: str  # "" when ok; else nan / outside_workspace / penetration / unsettled / creeping
     steps: int
     max_penetration_m: float
     settled: bool
@@ -151,14 +155,43 @@ def finish_heap(
     steps_so_far: int,
 ) -> HeapResult:
     """The end of every heap and layout: the final settle, the rest proof (when
-    rest_window_s > 0) and the stability checks on every contact."""
+    rest_window_s > 0), the stability checks on every contact and the rest check (when
+    rest_check_s > 0)."""
     steps, settled = settle(scene, data, active, params, params.final_max_steps)
     total_steps = steps_so_far + steps
     if settled and params.rest_window_s > 0:
         steps, settled = prove_rest(scene, data, active, params, params.final_max_steps)
         total_steps += steps
     wake_all(scene.model, data)  # every contact of the final state, sleeping bodies' included
-    return check_heap(scene, data, tuple(active), params, total_steps, settled)
+    result = check_heap(scene, data, tuple(active), params, total_steps, settled)
+    if not result.ok or params.rest_check_s <= 0:
+        return result
+    move, turn, steps = awake_motion(scene, data, active, params.rest_check_s)
+    result = dataclasses.replace(result, steps=result.steps + steps)
+    if move >= params.rest_check_max_move_m or turn >= params.rest_check_max_turn_deg:
+        return dataclasses.replace(result, ok=False, reason="creeping")
+    return result
+
+
+def awake_motion(
+    scene: CompiledScene, data: mujoco.MjData, active: Sequence[int], seconds: float
+) -> tuple[float, float, int]:
+    """Largest move (m) and turn (degrees) of any `active` instance in `seconds` of simulation
+    with every body awake, and the steps that took. It runs on a copy of `data`: the heap itself
+    is left exactly as it was. This is the rest check: the proof watches a heap under sleeping,
+    which hides a slow creep of round parts on soft contacts (about 1 degree/s) that goes on
+    once everything is awake, as in a push."""
+    model = scene.model
+    trial = copy.copy(data)
+    steps = max(1, round(seconds / model.opt.timestep))
+    before = heap_poses(scene, trial, active)
+    with sleep_suspended(model):
+        for _ in range(steps):
+            mujoco.mj_step(model, trial)
+    if not np.all(np.isfinite(trial.qpos)):
+        return float("inf"), float("inf"), steps
+    move, turn = largest_motion(before, heap_poses(scene, trial, active))
+    return move, turn, steps
 
 
 @contextmanager

@@ -123,8 +123,15 @@ class HeapSim:
                 return DroppedHeap(result, attempt, rejected, steps)
             rejected.append({"attempt": attempt, "reason": result.reason})
         reasons = ", ".join(r["reason"] for r in rejected)
+        creep = (
+            "; for heaps rejected as creeping, raise datagen.rest_check_max_move_m or "
+            "datagen.rest_check_max_turn_deg (datagen.rest_check_s=0 turns the check off)"
+            if any(r["reason"] == "creeping" for r in rejected)
+            else ""
+        )
         raise SimulationError(
-            f"{self.failure_hint(index)} (all {self.max_attempts()} attempts failed: {reasons})"
+            f"{self.failure_hint(index)}{creep} (all {self.max_attempts()} attempts failed: "
+            f"{reasons})"
         )
 
     def max_attempts(self) -> int:

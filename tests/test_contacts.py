@@ -73,6 +73,8 @@ def test_the_rest_proof_runs_noslip_and_gives_the_model_back(blocks_assets, monk
         ({"contact_solimp": (0.99, 0.9)}, "contact_solimp"),
         ({"contact_solimp": (0.0, 0.9)}, "contact_solimp"),
         ({"rest_noslip_iterations": -1}, "rest_noslip_iterations"),
+        ({"rest_check_s": -1.0}, "rest_check_s"),
+        ({"rest_check_max_turn_deg": 0.0}, "rest_check_max_turn_deg"),
     ],
 )
 def test_bad_contact_settings_are_refused_by_name(changes, named):
@@ -92,3 +94,23 @@ def test_a_heap_that_never_passes_names_the_scene_the_reasons_and_the_fix(blocks
     message = str(error.value)
     assert "scene 4" in message and "all 2 attempts failed: penetration, penetration" in message
     assert "datagen.max_scene_attempts" in message
+    assert "creeping" not in message  # the rest check's fix is named only where it rejected
+
+
+def test_a_heap_rejected_as_creeping_names_the_rest_check_keys(blocks_assets):
+    # No heap keeps every object within 1 micrometre over 10 s awake: every attempt creeps.
+    cfg = tiny_datagen_config(
+        rest_check_s=10.0,
+        rest_check_max_move_m=1e-6,
+        rest_check_max_turn_deg=1e-3,
+        max_scene_attempts=1,
+    )
+    sim = HeapSim(blocks_assets, cfg)
+    try:
+        with pytest.raises(SimulationError) as error:
+            sim.random_heap(seed=0, index=1)
+    finally:
+        sim.close()
+    message = str(error.value)
+    assert "all 1 attempts failed: creeping" in message
+    assert "datagen.rest_check_max_move_m" in message and "rest_check_s=0" in message

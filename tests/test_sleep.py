@@ -1,5 +1,6 @@
-"""Sleeping bodies (datagen.sleep): heaps are truly at rest, penetration is measured between
-sleeping bodies too, a snapshot keeps who sleeps, and a push wakes what it touches."""
+"""Sleeping bodies (datagen.sleep): heaps are truly at rest (the rest check rejects a heap that
+creeps once everything wakes), penetration is measured between sleeping bodies too, a snapshot
+keeps who sleeps, and a push wakes what it touches."""
 
 from __future__ import annotations
 
@@ -123,6 +124,40 @@ def test_the_rest_proof_waits_for_a_sliding_cube_to_stop(sim):
     steps, at_rest = physics.prove_rest(sim.scene, data, [cube], params, max_steps=1000)
     assert at_rest and steps >= 20
     assert np.abs(data.qvel[adr : adr + 6]).max() < 1e-3
+
+
+def test_the_rest_check_measures_a_slide_on_a_copy_and_leaves_the_heap_as_it_was(sim):
+    cube = _instances(sim.scene, "cube")[0]
+    sim.place([_pose(cube, (0.0, 0.0))])
+    data = sim.data
+    adr = sim.scene.instances[cube].qvel_adr
+    data.qvel[adr] = 0.3  # shoved along +x: friction stops it within a few centimetres
+    qpos, qvel, time_s = data.qpos.copy(), data.qvel.copy(), data.time
+    move, turn, steps = physics.awake_motion(sim.scene, data, [cube], seconds=1.0)
+    assert steps == round(1.0 / sim.scene.model.opt.timestep)
+    # v^2 / (2 mu g) with MuJoCo's default sliding friction 1: 4.6 mm; soft contacts add a little.
+    assert 3e-3 < move < 10e-3 and turn < 1.0
+    assert np.array_equal(data.qpos, qpos) and np.array_equal(data.qvel, qvel)
+    assert data.time == time_s
+    sim.place([_pose(cube, (0.0, 0.0))])  # the same cube at rest hardly moves
+    move, turn, _ = physics.awake_motion(sim.scene, sim.data, [cube], seconds=1.0)
+    assert move < 1e-4 and turn < 0.01
+
+
+def test_a_heap_that_creeps_once_everything_is_awake_is_rejected(sim):
+    # Speed tolerances this loose and no proof accept a sliding cube as settled after the first
+    # 10 steps (it still moves at ~0.5 m/s, 13 mm to go): only the rest check sees it move, and
+    # rejects the heap as creeping; without the check it passes.
+    cube = _instances(sim.scene, "cube")[0]
+    loose = dataclasses.replace(
+        sim.params, linear_velocity_m_s=10.0, angular_velocity_rad_s=100.0, rest_window_s=0.0
+    )
+    for check_s, expected in ((1.0, (False, "creeping")), (0.0, (True, ""))):
+        sim.place([_pose(cube, (0.0, 0.0))])
+        sim.data.qvel[sim.scene.instances[cube].qvel_adr] = 1.0
+        params = dataclasses.replace(loose, rest_check_s=check_s)
+        result = physics.finish_heap(sim.scene, sim.data, [cube], params, 0)
+        assert (result.ok, result.reason) == expected
 
 
 def test_a_push_wakes_the_stack_it_touches(blocks_assets, tmp_path):
