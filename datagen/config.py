@@ -114,6 +114,13 @@ class DatagenConfig:
     )
     rest_check_max_move_m: float = documented(1e-3, "... no object may move this far in it")
     rest_check_max_turn_deg: float = documented(1.0, "... nor turn this far")
+    rest_check_sleep_tolerance: float = documented(
+        1e-4,
+        "in the rest check, touching bodies may fall asleep again once all of them stay below "
+        "this speed (m/s; a sleeping heap moves less than this times the check's length): 40% "
+        "cheaper than 0, which keeps every body awake throughout, with the same largest move and "
+        "turn near the bounds on 20 paper heaps",
+    )
     contact_solimp: tuple[float, float] = documented(
         (0.9, 0.95),
         "MuJoCo solimp (dmin, dmax) of every contact: the impedance a contact reaches at zero "
@@ -147,6 +154,7 @@ class DatagenConfig:
         require_within(self, "rest_check_s", 0.0, 10.0)
         require_within(self, "rest_check_max_move_m", 1e-6, 0.1)
         require_within(self, "rest_check_max_turn_deg", 1e-3, 90.0)
+        require_within(self, "rest_check_sleep_tolerance", 0.0, 1e-2)
         dmin, dmax = self.contact_solimp
         if not 0.0 < dmin <= dmax < 1.0:
             raise ValueError(

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Iterator, Sequence
-from contextlib import contextmanager
+from contextlib import AbstractContextManager, contextmanager
 from dataclasses import dataclass
 
 import mujoco
@@ -308,15 +308,20 @@ def wake(scene: CompiledScene, data: mujoco.MjData, index: int) -> None:
 
 
 @contextmanager
-def sleep_suspended(model: mujoco.MjModel) -> Iterator[None]:
-    """Inside the block every body is simulated awake (MuJoCo wakes all sleeping bodies at the
-    next mj_forward or mj_step with sleeping off); the model's sleep setting returns after it."""
-    flags = model.opt.enableflags
-    model.opt.enableflags = flags & ~int(mujoco.mjtEnableBit.mjENBL_SLEEP)
+def sleep_set(model: mujoco.MjModel, tolerance: float | None) -> Iterator[None]:
+    """Inside the block sleeping is on at `tolerance`, or off (None: MuJoCo wakes all sleeping
+    bodies at the next mj_forward or mj_step); the model's sleep setting returns after it."""
+    flags, saved = model.opt.enableflags, model.opt.sleep_tolerance
+    set_sleep(model, tolerance)
     try:
         yield
     finally:
-        model.opt.enableflags = flags
+        model.opt.enableflags, model.opt.sleep_tolerance = flags, saved
+
+
+def sleep_suspended(model: mujoco.MjModel) -> AbstractContextManager[None]:
+    """Inside the block every body is simulated awake; the model's sleep setting returns after."""
+    return sleep_set(model, None)
 
 
 def wake_all(model: mujoco.MjModel, data: mujoco.MjData) -> None:

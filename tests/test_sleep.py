@@ -139,6 +139,9 @@ def test_the_rest_check_measures_a_slide_on_a_copy_and_leaves_the_heap_as_it_was
     assert 3e-3 < move < 10e-3 and turn < 1.0
     assert np.array_equal(data.qpos, qpos) and np.array_equal(data.qvel, qvel)
     assert data.time == time_s
+    # Allowed to fall asleep once it stops, the cube has slid as far (it sleeps below 0.1 mm/s).
+    napping, _, _ = physics.awake_motion(sim.scene, data, [cube], 1.0, sleep_tolerance=1e-4)
+    assert napping == pytest.approx(move, abs=1e-4)
     sim.place([_pose(cube, (0.0, 0.0))])  # the same cube at rest hardly moves
     move, turn, _ = physics.awake_motion(sim.scene, sim.data, [cube], seconds=1.0)
     assert move < 1e-4 and turn < 0.01
