@@ -117,9 +117,9 @@ class DatagenConfig:
     rest_check_sleep_tolerance: float = documented(
         1e-4,
         "in the rest check, touching bodies may fall asleep again once all of them stay below "
-        "this speed (m/s; a sleeping heap moves less than this times the check's length): 40% "
-        "cheaper than 0, which keeps every body awake throughout, with the same largest move and "
-        "turn near the bounds on 20 paper heaps",
+        "this speed (m/s; a sleeping heap moves less than about this times the check's length); "
+        "0 keeps every body awake throughout. On 40 paper heaps both made the same rejections "
+        "(benchmarks/results/datagen_rest_check_2vcpu_1024.json)",
     )
     contact_solimp: tuple[float, float] = documented(
         (0.9, 0.95),

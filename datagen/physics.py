@@ -191,8 +191,7 @@ def awake_motion(
 
     With `sleep_tolerance` (m/s) a group of touching bodies may fall asleep again in the check
     once all of them stay below it (a heap that still sleeps moves less than tolerance x time);
-    None keeps every body awake throughout. On 20 paper heaps 1e-4 took 40 % less time and gave
-    the same largest move and turn wherever they came near the bounds."""
+    None keeps every body awake throughout (benchmarks/datagen.py compares the two)."""
     model = scene.model
     trial = copy.copy(data)
     steps = max(1, round(seconds / model.opt.timestep))
