@@ -174,8 +174,9 @@ def train(
             raise PushDQNError(
                 f"{ckpt} is at iteration {iteration}, past the {cfg.iterations} asked "
                 "(pushdqn.iterations): a run keeps only its last state. Ask for "
-                f"pushdqn.iterations={iteration} or more (more continues the run), or pass "
-                "--force to train anew (its iterations are lost)"
+                f"pushdqn.iterations={iteration} or more (more continues the run), or train "
+                f"anew, which loses them: `pipelines run train-pushdqn --force --set "
+                f"pushdqn.iterations={cfg.iterations}` (with your other options)"
             )
         if state["env"] is not None:
             obs, _ = env.set_state(state["env"])

@@ -89,8 +89,9 @@ def test_a_finished_run_asked_for_more_continues_as_one_long_run(env, tmp_path):
     assert [r["action"] for r in a] == [r["action"] for r in b]
     assert [r["loss"] for r in a] == [r["loss"] for r in b]
     # Asking for fewer iterations than the checkpoint holds is refused, with the fix.
-    with pytest.raises(PushDQNError, match="past the 5 asked.*pushdqn.iterations=6 or more"):
+    with pytest.raises(PushDQNError, match="past the 5 asked.*pushdqn.iterations=6 or more") as e:
         train(env, short, replace(CFG, iterations=5), seed=0, log=LOG)
+    assert "pipelines run train-pushdqn --force --set pushdqn.iterations=5" in str(e.value)
 
 
 def test_updates_on_a_fixed_batch_reduce_the_loss(tmp_path):
