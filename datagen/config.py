@@ -121,6 +121,11 @@ class DatagenConfig:
         "0 keeps every body awake throughout. On 40 paper heaps both made the same rejections "
         "(benchmarks/results/datagen_rest_check_2vcpu_1024.json)",
     )
+    rest_check_tries: int = documented(
+        2,
+        "rest checks a heap gets: after a failed one it settles on from where the check left it "
+        "and is proved and checked again; still moving after the last, it is rejected",
+    )
     contact_solimp: tuple[float, float] = documented(
         (0.9, 0.95),
         "MuJoCo solimp (dmin, dmax) of every contact: the impedance a contact reaches at zero "
@@ -155,6 +160,7 @@ class DatagenConfig:
         require_within(self, "rest_check_max_move_m", 1e-6, 0.1)
         require_within(self, "rest_check_max_turn_deg", 1e-3, 90.0)
         require_within(self, "rest_check_sleep_tolerance", 0.0, 1e-2)
+        require_within(self, "rest_check_tries", 1, 10)
         dmin, dmax = self.contact_solimp
         if not 0.0 < dmin <= dmax < 1.0:
             raise ValueError(

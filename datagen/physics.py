@@ -6,6 +6,7 @@ import copy
 import dataclasses
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
+from typing import NamedTuple
 
 import mujoco
 import numpy as np
@@ -43,6 +44,7 @@ class SettleParams:
     rest_check_max_move_m: float
     rest_check_max_turn_deg: float
     rest_check_sleep_tolerance: float
+    rest_check_tries: int
 
     @classmethod
     def from_config(cls, cfg) -> SettleParams:
@@ -157,23 +159,39 @@ def finish_heap(
 ) -> HeapResult:
     """The end of every heap and layout: the final settle, the rest proof (when
     rest_window_s > 0), the stability checks on every contact and the rest check (when
-    rest_check_s > 0)."""
+    rest_check_s > 0). A heap that fails the check settles on from where the check left it (a
+    slow fall may have ended there) and is proved and checked again, rest_check_tries checks in
+    all; one that still moves is rejected as creeping."""
     steps, settled = settle(scene, data, active, params, params.final_max_steps)
     total_steps = steps_so_far + steps
-    if settled and params.rest_window_s > 0:
-        steps, settled = prove_rest(scene, data, active, params, params.final_max_steps)
-        total_steps += steps
-    wake_all(scene.model, data)  # every contact of the final state, sleeping bodies' included
-    result = check_heap(scene, data, tuple(active), params, total_steps, settled)
-    if not result.ok or params.rest_check_s <= 0:
-        return result
-    move, turn, steps = awake_motion(
-        scene, data, active, params.rest_check_s, params.rest_check_sleep_tolerance or None
-    )
-    result = dataclasses.replace(result, steps=result.steps + steps)
-    if move >= params.rest_check_max_move_m or turn >= params.rest_check_max_turn_deg:
-        return dataclasses.replace(result, ok=False, reason="creeping")
-    return result
+    for _ in range(params.rest_check_tries):
+        if settled and params.rest_window_s > 0:
+            steps, settled = prove_rest(scene, data, active, params, params.final_max_steps)
+            total_steps += steps
+        wake_all(scene.model, data)  # every contact of the final state, sleeping bodies' too
+        result = check_heap(scene, data, tuple(active), params, total_steps, settled)
+        if not result.ok or params.rest_check_s <= 0:
+            return result
+        motion = awake_motion(
+            scene, data, active, params.rest_check_s, params.rest_check_sleep_tolerance or None
+        )
+        total_steps += motion.steps
+        if motion.move_m < params.rest_check_max_move_m and (
+            motion.turn_deg < params.rest_check_max_turn_deg
+        ):
+            return dataclasses.replace(result, steps=total_steps)
+        mujoco.mj_copyData(data, scene.model, motion.data)  # settle on from the check's end
+    return dataclasses.replace(result, ok=False, reason="creeping", steps=total_steps)
+
+
+class Motion(NamedTuple):
+    """What awake_motion measured: the largest move (m) and turn (degrees) of any heap object,
+    the steps simulated, and the simulation after them (a copy: the heap itself is unchanged)."""
+
+    move_m: float
+    turn_deg: float
+    steps: int
+    data: mujoco.MjData
 
 
 def awake_motion(
@@ -182,12 +200,12 @@ def awake_motion(
     active: Sequence[int],
     seconds: float,
     sleep_tolerance: float | None = None,
-) -> tuple[float, float, int]:
-    """Largest move (m) and turn (degrees) of any `active` instance in `seconds` of simulation
-    that starts with every body awake, and the steps that took. It runs on a copy of `data`: the
-    heap itself is left exactly as it was. This is the rest check: the proof watches a heap under
-    sleeping, which hides a slow creep of round parts on soft contacts (about 1 degree/s) that
-    goes on once everything is awake, as in a push.
+) -> Motion:
+    """The largest move and turn of any `active` instance in `seconds` of simulation that starts
+    with every body awake. It runs on a copy of `data`: the heap itself is left exactly as it
+    was. This is the rest check: the proof watches a heap under sleeping, which hides a slow
+    creep of round parts on soft contacts (about 1 degree/s) that goes on once everything is
+    awake, as in a push.
 
     With `sleep_tolerance` (m/s) a group of touching bodies may fall asleep again in the check
     once all of them stay below it (a heap that still sleeps moves less than tolerance x time);
@@ -202,9 +220,9 @@ def awake_motion(
         for _ in range(steps):
             mujoco.mj_step(model, trial)
     if not np.all(np.isfinite(trial.qpos)):
-        return float("inf"), float("inf"), steps
+        return Motion(float("inf"), float("inf"), steps, trial)
     move, turn = largest_motion(before, heap_poses(scene, trial, active))
-    return move, turn, steps
+    return Motion(move, turn, steps, trial)
 
 
 @contextmanager

@@ -133,34 +133,40 @@ def test_the_rest_check_measures_a_slide_on_a_copy_and_leaves_the_heap_as_it_was
     adr = sim.scene.instances[cube].qvel_adr
     data.qvel[adr] = 0.3  # shoved along +x: friction stops it within a few centimetres
     qpos, qvel, time_s = data.qpos.copy(), data.qvel.copy(), data.time
-    move, turn, steps = physics.awake_motion(sim.scene, data, [cube], seconds=1.0)
+    move, turn, steps, _ = physics.awake_motion(sim.scene, data, [cube], seconds=1.0)
     assert steps == round(1.0 / sim.scene.model.opt.timestep)
     # v^2 / (2 mu g) with MuJoCo's default sliding friction 1: 4.6 mm; soft contacts add a little.
     assert 3e-3 < move < 10e-3 and turn < 1.0
     assert np.array_equal(data.qpos, qpos) and np.array_equal(data.qvel, qvel)
     assert data.time == time_s
     # Allowed to fall asleep once it stops, the cube has slid as far (it sleeps below 0.1 mm/s).
-    napping, _, _ = physics.awake_motion(sim.scene, data, [cube], 1.0, sleep_tolerance=1e-4)
+    napping, _, _, _ = physics.awake_motion(sim.scene, data, [cube], 1.0, sleep_tolerance=1e-4)
     assert napping == pytest.approx(move, abs=1e-4)
     sim.place([_pose(cube, (0.0, 0.0))])  # the same cube at rest hardly moves
-    move, turn, _ = physics.awake_motion(sim.scene, sim.data, [cube], seconds=1.0)
+    move, turn, _, _ = physics.awake_motion(sim.scene, sim.data, [cube], seconds=1.0)
     assert move < 1e-4 and turn < 0.01
 
 
-def test_a_heap_that_creeps_once_everything_is_awake_is_rejected(sim):
+def test_a_heap_that_moves_once_everything_is_awake_settles_on_or_is_rejected(sim):
     # Speed tolerances this loose and no proof accept a sliding cube as settled after the first
-    # 10 steps (it still moves at ~0.5 m/s, 13 mm to go): only the rest check sees it move, and
-    # rejects the heap as creeping; without the check it passes.
+    # 10 steps (it still moves at ~0.5 m/s, 13 mm to go): only the rest check sees it move. With
+    # one check the heap is rejected as creeping; with two it settles on from where the first
+    # left it (the cube has stopped there) and passes the second; without the check it passes
+    # where it was.
     cube = _instances(sim.scene, "cube")[0]
     loose = dataclasses.replace(
         sim.params, linear_velocity_m_s=10.0, angular_velocity_rad_s=100.0, rest_window_s=0.0
     )
-    for check_s, expected in ((1.0, (False, "creeping")), (0.0, (True, ""))):
+    cases = {(1.0, 1): (False, "creeping"), (1.0, 2): (True, ""), (0.0, 1): (True, "")}
+    x_m = {}
+    for (check_s, tries), expected in cases.items():
         sim.place([_pose(cube, (0.0, 0.0))])
         sim.data.qvel[sim.scene.instances[cube].qvel_adr] = 1.0
-        params = dataclasses.replace(loose, rest_check_s=check_s)
+        params = dataclasses.replace(loose, rest_check_s=check_s, rest_check_tries=tries)
         result = physics.finish_heap(sim.scene, sim.data, [cube], params, 0)
         assert (result.ok, result.reason) == expected
+        x_m[check_s, tries] = pose_of(sim.scene, sim.data, cube)[0][0]
+    assert x_m[1.0, 2] - x_m[0.0, 1] > 5e-3  # the heap kept is the one after the slide
 
 
 def test_a_push_wakes_the_stack_it_touches(blocks_assets, tmp_path):
