@@ -40,7 +40,6 @@ from common.machine import machine
 from datagen import coco, physics, writer
 from datagen.config import PHYSICS_BEFORE_SPEED_WORK
 from datagen.generate import HeapWorker
-from datagen.scene import sleep_suspended
 from pipelines import config as config_mod
 from pipelines import runner
 from pipelines.stages import STAGES
@@ -54,21 +53,12 @@ REST_CHECK_S = 1.0
 
 
 def _rest_motion(worker: HeapWorker, noslip_iterations: int) -> tuple[float, float]:
-    """Largest move (m) and turn (degrees) of any heap object in REST_CHECK_S of awake
-    simulation of the finished heap with `noslip_iterations` noslip iterations per step; the
-    simulation state is put back afterwards."""
-    import mujoco  # after datagen, which picks the GL backend MuJoCo reads at import
-
-    model, data, scene = worker.scene.model, worker.data, worker.scene
-    saved = worker.get_state()
-    before = physics.heap_poses(scene, data, worker.active)
-    try:
-        with sleep_suspended(model), physics.noslip(model, noslip_iterations):
-            for _ in range(round(REST_CHECK_S / model.opt.timestep)):
-                mujoco.mj_step(model, data)
-        return physics.largest_motion(before, physics.heap_poses(scene, data, worker.active))
-    finally:
-        worker.set_state(saved, worker.active)
+    """Largest move (m) and turn (degrees) of any heap object in REST_CHECK_S of simulation of
+    the finished heap (a copy of it) with every body awake throughout and `noslip_iterations`
+    noslip iterations per step."""
+    with physics.noslip(worker.scene.model, noslip_iterations):
+        motion = physics.awake_motion(worker.scene, worker.data, worker.active, REST_CHECK_S)
+    return motion.move_m, motion.turn_deg
 
 
 def _rest_figures(motions: list[tuple[float, float]]) -> dict:

@@ -108,9 +108,9 @@ class DatagenConfig:
     )
     rest_check_s: float = documented(
         1.0,
-        "after the proof, simulate a copy of the heap this long with every body awake; a heap in "
-        "which an object moves or turns more than the two bounds below is rejected as creeping, "
-        "and the heap kept is the one before the check (0: off)",
+        "after the proof, simulate a copy of the heap this long, starting with every body awake; "
+        "a heap in which an object moves or turns as far as one of the two bounds below fails "
+        "the check; the heap kept is the one before a passed check (0: off)",
     )
     rest_check_max_move_m: float = documented(1e-3, "... no object may move this far in it")
     rest_check_max_turn_deg: float = documented(1.0, "... nor turn this far")

@@ -3,16 +3,23 @@
 from __future__ import annotations
 
 import copy
-import dataclasses
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
+from dataclasses import dataclass, replace
 from typing import NamedTuple
 
 import mujoco
 import numpy as np
 
 from common.config_fields import params_from_config
-from datagen.scene import CompiledScene, activate, park_all, sleep_set, wake_all
+from datagen.scene import (
+    CompiledScene,
+    activate,
+    park_all,
+    sleep_enabled,
+    sleep_set,
+    wake_all,
+)
 
 # SettleParams field -> its DatagenConfig key, where the names differ.
 _SETTLE_KEYS = {
@@ -25,7 +32,7 @@ _SETTLE_KEYS = {
 SETTLE_CHECK_EVERY = 10  # steps between velocity checks: checking costs about as much as a step
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclass(frozen=True)
 class SettleParams:
     """Named tolerances of the drop-and-settle loop (all from DatagenConfig)."""
 
@@ -51,14 +58,14 @@ class SettleParams:
         return params_from_config(cls, cfg, _SETTLE_KEYS)
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclass(frozen=True)
 class HeapResult:
     """Outcome of one heap simulation."""
 
     instances: tuple[int, ...]  # instance indices in drop order
     ok: bool
     reason: str  # "" when ok; else nan / outside_workspace / penetration / unsettled / creeping
-    steps: int
+    steps: int  # physics steps, the rest checks' (simulated on copies of the heap) included
     max_penetration_m: float
     settled: bool
 
@@ -164,24 +171,36 @@ def finish_heap(
     all; one that still moves is rejected as creeping."""
     steps, settled = settle(scene, data, active, params, params.final_max_steps)
     total_steps = steps_so_far + steps
-    for _ in range(params.rest_check_tries):
+    tries = max(1, params.rest_check_tries)
+    # With sleeping off every body stays awake in the check too.
+    tolerance = (params.rest_check_sleep_tolerance or None) if sleep_enabled(scene.model) else None
+    for attempt in range(tries):
         if settled and params.rest_window_s > 0:
             steps, settled = prove_rest(scene, data, active, params, params.final_max_steps)
             total_steps += steps
         wake_all(scene.model, data)  # every contact of the final state, sleeping bodies' too
         result = check_heap(scene, data, tuple(active), params, total_steps, settled)
-        if not result.ok or params.rest_check_s <= 0:
+        if not result.ok:
+            # After a failed check, a heap that does not come to rest again creeps.
+            creeps = attempt > 0 and result.reason == "unsettled"
+            return replace(result, reason="creeping") if creeps else result
+        if params.rest_check_s <= 0:
             return result
-        motion = awake_motion(
-            scene, data, active, params.rest_check_s, params.rest_check_sleep_tolerance or None
-        )
+        motion = awake_motion(scene, data, active, params.rest_check_s, tolerance)
         total_steps += motion.steps
-        if motion.move_m < params.rest_check_max_move_m and (
-            motion.turn_deg < params.rest_check_max_turn_deg
+        if not np.isfinite(motion.move_m):
+            return replace(result, ok=False, reason="nan", steps=total_steps)
+        if (
+            motion.move_m < params.rest_check_max_move_m
+            and motion.turn_deg < params.rest_check_max_turn_deg
         ):
-            return dataclasses.replace(result, steps=total_steps)
-        mujoco.mj_copyData(data, scene.model, motion.data)  # settle on from the check's end
-    return dataclasses.replace(result, ok=False, reason="creeping", steps=total_steps)
+            return replace(result, steps=total_steps)
+        if attempt + 1 < tries:  # settle on from where the check left the heap
+            mujoco.mj_copyData(data, scene.model, motion.data)
+            if params.rest_window_s <= 0:  # no proof to settle in: the speed tolerances
+                steps, settled = settle(scene, data, active, params, params.final_max_steps)
+                total_steps += steps
+    return replace(result, ok=False, reason="creeping", steps=total_steps)
 
 
 class Motion(NamedTuple):
@@ -209,7 +228,8 @@ def awake_motion(
 
     With `sleep_tolerance` (m/s) a group of touching bodies may fall asleep again in the check
     once all of them stay below it (a heap that still sleeps moves less than tolerance x time);
-    None keeps every body awake throughout (benchmarks/datagen.py compares the two)."""
+    None keeps every body awake throughout (`benchmarks/datagen.py --vary
+    rest_check_sleep_tolerance=0` compares the two)."""
     model = scene.model
     trial = copy.copy(data)
     steps = max(1, round(seconds / model.opt.timestep))

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Iterator, Sequence
-from contextlib import AbstractContextManager, contextmanager
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import mujoco
@@ -285,6 +285,10 @@ def park_all(scene: CompiledScene, data: mujoco.MjData) -> None:
         model.body_gravcomp[inst.body_id] = 1.0
 
 
+def sleep_enabled(model: mujoco.MjModel) -> bool:
+    return bool(model.opt.enableflags & int(mujoco.mjtEnableBit.mjENBL_SLEEP))
+
+
 def set_sleep(model: mujoco.MjModel, tolerance: float | None) -> None:
     """Turn MuJoCo's island sleeping on at `tolerance` (opt.sleep_tolerance), or off (None)."""
     if tolerance is None:
@@ -319,16 +323,11 @@ def sleep_set(model: mujoco.MjModel, tolerance: float | None) -> Iterator[None]:
         model.opt.enableflags, model.opt.sleep_tolerance = flags, saved
 
 
-def sleep_suspended(model: mujoco.MjModel) -> AbstractContextManager[None]:
-    """Inside the block every body is simulated awake; the model's sleep setting returns after."""
-    return sleep_set(model, None)
-
-
 def wake_all(model: mujoco.MjModel, data: mujoco.MjData) -> None:
     """Wake every body and recompute the derived state (mj_forward), so that contacts between
     sleeping bodies, which MuJoCo does not collide, are all present (e.g. to measure
     penetration). With sleeping off this is just mj_forward."""
-    with sleep_suspended(model):
+    with sleep_set(model, None):
         mujoco.mj_forward(model, data)
 
 

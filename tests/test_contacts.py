@@ -3,6 +3,7 @@ one retry loop of heaps and layouts."""
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 
 import mujoco
@@ -97,15 +98,14 @@ def test_a_heap_that_never_passes_names_the_scene_the_reasons_and_the_fix(blocks
     assert "creeping" not in message  # the rest check's fix is named only where it rejected
 
 
-def test_a_heap_rejected_as_creeping_names_the_rest_check_keys(blocks_assets):
-    # No heap keeps every object within 1 micrometre over 10 s awake: every attempt creeps.
-    cfg = tiny_datagen_config(
-        rest_check_s=10.0,
-        rest_check_max_move_m=1e-6,
-        rest_check_max_turn_deg=1e-3,
-        max_scene_attempts=1,
-    )
-    sim = HeapSim(blocks_assets, cfg)
+def test_a_heap_rejected_as_creeping_names_the_rest_check_keys(blocks_assets, monkeypatch):
+    # Every check sees an object move 1 cm: every attempt creeps, and the message says which keys
+    # loosen or turn off the check.
+    def moving(scene, data, *args):
+        return physics.Motion(0.01, 0.0, 200, copy.copy(data))
+
+    monkeypatch.setattr(physics, "awake_motion", moving)
+    sim = HeapSim(blocks_assets, tiny_datagen_config(max_scene_attempts=1))
     try:
         with pytest.raises(SimulationError) as error:
             sim.random_heap(seed=0, index=1)

@@ -4,6 +4,7 @@ keeps who sleeps, and a push wakes what it touches."""
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 
 import mujoco
@@ -12,7 +13,7 @@ import pytest
 
 from datagen import physics
 from datagen.poses import PlacedPose
-from datagen.scene import pose_of, wake_all
+from datagen.scene import pose_of, sleep_set, wake_all
 from datagen.sim import HeapSim
 from pushdqn.actions import Push
 from tests.conftest import tiny_datagen_config
@@ -58,13 +59,9 @@ def test_a_heap_made_with_sleeping_is_at_rest_when_everything_wakes(sim, index):
     heap = sim.random_heap(seed=3, index=index)
     model, data = sim.scene.model, sim.data
     before = [pose_of(sim.scene, data, i) for i in sim.active]
-    flags = model.opt.enableflags
-    model.opt.enableflags = flags & ~int(mujoco.mjtEnableBit.mjENBL_SLEEP)  # all awake
-    try:
+    with sleep_set(model, None):  # all awake
         wake_all(model, data)
         _step(model, data, REST_S)
-    finally:
-        model.opt.enableflags = flags
     after = [pose_of(sim.scene, data, i) for i in sim.active]
     drift = max(
         float(np.linalg.norm(p1 - p0)) for (p0, _), (p1, _) in zip(before, after, strict=True)
@@ -129,25 +126,29 @@ def test_the_rest_proof_waits_for_a_sliding_cube_to_stop(sim):
 def test_the_rest_check_measures_a_slide_on_a_copy_and_leaves_the_heap_as_it_was(sim):
     cube = _instances(sim.scene, "cube")[0]
     sim.place([_pose(cube, (0.0, 0.0))])
-    data = sim.data
+    model, data = sim.scene.model, sim.data
     adr = sim.scene.instances[cube].qvel_adr
     data.qvel[adr] = 0.3  # shoved along +x: friction stops it within a few centimetres
     qpos, qvel, time_s = data.qpos.copy(), data.qvel.copy(), data.time
-    move, turn, steps, _ = physics.awake_motion(sim.scene, data, [cube], seconds=1.0)
-    assert steps == round(1.0 / sim.scene.model.opt.timestep)
+    flags, tolerance = model.opt.enableflags, model.opt.sleep_tolerance
+    awake = physics.awake_motion(sim.scene, data, [cube], seconds=1.0)
+    assert awake.steps == round(1.0 / model.opt.timestep)
     # v^2 / (2 mu g) with MuJoCo's default sliding friction 1: 4.6 mm; soft contacts add a little.
-    assert 3e-3 < move < 10e-3 and turn < 1.0
+    assert 3e-3 < awake.move_m < 10e-3 and awake.turn_deg < 1.0
     assert np.array_equal(data.qpos, qpos) and np.array_equal(data.qvel, qvel)
     assert data.time == time_s
-    # Allowed to fall asleep once it stops, the cube has slid as far (it sleeps below 0.1 mm/s).
-    napping, _, _, _ = physics.awake_motion(sim.scene, data, [cube], 1.0, sleep_tolerance=1e-4)
-    assert napping == pytest.approx(move, abs=1e-4)
+    # Allowed to fall asleep below 0.1 mm/s, the cube sleeps once it has stopped, as far on.
+    napping = physics.awake_motion(sim.scene, data, [cube], 1.0, sleep_tolerance=1e-4)
+    assert napping.move_m == pytest.approx(awake.move_m, abs=1e-4)
+    tree = model.body_treeid[sim.scene.instances[cube].body_id]
+    assert napping.data.tree_asleep[tree] >= 0 and awake.data.tree_asleep[tree] < 0
+    assert (model.opt.enableflags, model.opt.sleep_tolerance) == (flags, tolerance)
     sim.place([_pose(cube, (0.0, 0.0))])  # the same cube at rest hardly moves
-    move, turn, _, _ = physics.awake_motion(sim.scene, sim.data, [cube], seconds=1.0)
-    assert move < 1e-4 and turn < 0.01
+    still = physics.awake_motion(sim.scene, sim.data, [cube], seconds=1.0)
+    assert still.move_m < 1e-4 and still.turn_deg < 0.01
 
 
-def test_a_heap_that_moves_once_everything_is_awake_settles_on_or_is_rejected(sim):
+def test_a_heap_that_moves_once_everything_is_awake_settles_on_or_is_rejected(sim, monkeypatch):
     # Speed tolerances this loose and no proof accept a sliding cube as settled after the first
     # 10 steps (it still moves at ~0.5 m/s, 13 mm to go): only the rest check sees it move. With
     # one check the heap is rejected as creeping; with two it settles on from where the first
@@ -157,16 +158,45 @@ def test_a_heap_that_moves_once_everything_is_awake_settles_on_or_is_rejected(si
     loose = dataclasses.replace(
         sim.params, linear_velocity_m_s=10.0, angular_velocity_rad_s=100.0, rest_window_s=0.0
     )
-    cases = {(1.0, 1): (False, "creeping"), (1.0, 2): (True, ""), (0.0, 1): (True, "")}
+    checked = []  # the heap each check was handed
+    measure = physics.awake_motion
+    monkeypatch.setattr(
+        physics, "awake_motion", lambda s, d, *a: checked.append(d.qpos.copy()) or measure(s, d, *a)
+    )
+    check = round(1.0 / sim.scene.model.opt.timestep)
+    cases = {  # (check s, tries): ok, reason, steps (settles stop after 10 steps, a check runs 200)
+        (1.0, 1): (False, "creeping", 10 + check),
+        (1.0, 2): (True, "", 10 + check + 10 + check),
+        (0.0, 1): (True, "", 10),
+    }
     x_m = {}
     for (check_s, tries), expected in cases.items():
         sim.place([_pose(cube, (0.0, 0.0))])
         sim.data.qvel[sim.scene.instances[cube].qvel_adr] = 1.0
         params = dataclasses.replace(loose, rest_check_s=check_s, rest_check_tries=tries)
+        checked.clear()
         result = physics.finish_heap(sim.scene, sim.data, [cube], params, 0)
-        assert (result.ok, result.reason) == expected
+        assert (result.ok, result.reason, result.steps) == expected
+        assert len(checked) == (tries if check_s else 0)
+        if result.ok and checked:  # the heap kept is the one its passed check was handed
+            assert np.array_equal(sim.data.qpos, checked[-1])
         x_m[check_s, tries] = pose_of(sim.scene, sim.data, cube)[0][0]
+    assert x_m[1.0, 1] == pytest.approx(x_m[0.0, 1])  # a rejected heap is left as it was checked
     assert x_m[1.0, 2] - x_m[0.0, 1] > 5e-3  # the heap kept is the one after the slide
+
+
+def test_a_heap_that_fails_the_check_and_then_the_proof_is_rejected_as_creeping(sim, monkeypatch):
+    # The first check sees motion; settling on from there, the proof does not come to rest
+    # within its cap: that heap creeps (not "unsettled", which names the speed tolerances).
+    cube = _instances(sim.scene, "cube")[0]
+    sim.place([_pose(cube, (0.0, 0.0))])
+    proofs = iter([True, False])
+    monkeypatch.setattr(physics, "prove_rest", lambda *a, **k: (10, next(proofs)))
+    moving = physics.Motion(0.01, 0.0, 200, copy.copy(sim.data))
+    monkeypatch.setattr(physics, "awake_motion", lambda *a: moving)
+    params = dataclasses.replace(sim.params, rest_check_tries=2)
+    result = physics.finish_heap(sim.scene, sim.data, [cube], params, 0)
+    assert (result.ok, result.reason) == (False, "creeping")
 
 
 def test_a_push_wakes_the_stack_it_touches(blocks_assets, tmp_path):
