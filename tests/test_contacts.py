@@ -83,16 +83,20 @@ def test_bad_contact_settings_are_refused_by_name(changes, named):
         DatagenConfig(**changes)
 
 
+def _failure_message(sim: HeapSim, index: int) -> str:
+    """The SimulationError of heap `index` of seed 0, whose every attempt must fail."""
+    try:
+        with pytest.raises(SimulationError) as error:
+            sim.random_heap(seed=0, index=index)
+    finally:
+        sim.close()
+    return str(error.value)
+
+
 def test_a_heap_that_never_passes_names_the_scene_the_reasons_and_the_fix(blocks_assets):
     # No resting contact is as shallow as 1 nm: every attempt is rejected for penetration.
     cfg = tiny_datagen_config(max_penetration_m=1e-9, max_scene_attempts=2)
-    sim = HeapSim(blocks_assets, cfg)
-    try:
-        with pytest.raises(SimulationError) as error:
-            sim.random_heap(seed=0, index=4)
-    finally:
-        sim.close()
-    message = str(error.value)
+    message = _failure_message(HeapSim(blocks_assets, cfg), index=4)
     assert "scene 4" in message and "all 2 attempts failed: penetration, penetration" in message
     assert "datagen.max_scene_attempts" in message
     assert "creeping" not in message  # the rest check's fix is named only where it rejected
@@ -105,12 +109,6 @@ def test_a_heap_rejected_as_creeping_names_the_rest_check_keys(blocks_assets, mo
         return physics.Motion(0.01, 0.0, 200, copy.copy(data))
 
     monkeypatch.setattr(physics, "awake_motion", moving)
-    sim = HeapSim(blocks_assets, tiny_datagen_config(max_scene_attempts=1))
-    try:
-        with pytest.raises(SimulationError) as error:
-            sim.random_heap(seed=0, index=1)
-    finally:
-        sim.close()
-    message = str(error.value)
+    message = _failure_message(HeapSim(blocks_assets, tiny_datagen_config(max_scene_attempts=1)), 1)
     assert "all 1 attempts failed: creeping" in message
     assert "datagen.rest_check_max_move_m" in message and "rest_check_s=0" in message
