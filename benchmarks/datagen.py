@@ -10,6 +10,8 @@ PHYSICS (the generator before the physics-speed work, and today's defaults), the
 two workers under today's defaults, and prints one JSON document: speeds compare only within it.
 `--vary` adds a row of today's defaults with one datagen key changed (one change at a time);
 `--ray` makes the two-worker shards again on a local Ray (datagen.executor = "ray").
+Every row after "today" also says how many of its heaps are exactly today's (same objects, same
+poses): a change that only rejects doomed attempts sooner keeps them all.
 For every heap it also measures rest: everything awake, one second more of simulation, the
 largest move and turn of any object, under the rest proof's solver and without noslip.
 Nothing here is asserted: the figures go into the README.
@@ -25,6 +27,7 @@ from pathlib import Path
 sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
 
 import argparse
+import hashlib
 import json
 import multiprocessing
 import tempfile
@@ -111,13 +114,14 @@ def bench_one_worker(
     # under plain soft contacts (what the push environment simulates).
     solvers = {"proof_solver": cfg.rest_noslip_iterations, "no_noslip": 0}
     motions: dict[str, list] = {name: [] for name in solvers}
-    stats, wall, reasons = [], 0.0, Counter()
+    stats, wall, reasons, heaps = [], 0.0, Counter(), []
     for shard in shards:
         for index in shard.scene_indices:
             t0 = time.perf_counter()
             record, frame = worker.make_scene(index)
             wall += time.perf_counter() - t0
             reasons.update(r["reason"] for r in record.rejected_attempts)
+            heaps.append(_heap_digest(record.objects))
             for name, iterations in solvers.items():
                 motions[name].append(_rest_motion(worker, iterations))
             names = {o["instance_id"]: o["name"] for o in record.objects}
@@ -152,7 +156,14 @@ def bench_one_worker(
         "objects_per_scene_mean": round(float(np.mean([r["n_objects"] for r in stats])), 2),
         "heap_height_m": _quantiles([r["heap_height_m"] for r in stats]),
         "visible_fraction": _quantiles([f for r in stats for f in r["visible_fractions"]]),
+        "heaps": heaps,  # main() compares them with today's and drops them
     }
+
+
+def _heap_digest(objects: list[dict]) -> str:
+    """One heap's objects and their exact settled poses, as a digest."""
+    poses = [(o["name"], o["position_m"], o["quaternion_wxyz"]) for o in objects]
+    return hashlib.sha256(json.dumps(poses).encode()).hexdigest()
 
 
 def bench_two_workers(objects_dir: Path, cfg, shards, out: Path) -> dict:
@@ -261,6 +272,12 @@ def main() -> None:
             else None
         )
     before, today = one["before"], one["today"]
+    heaps = {name: row.pop("heaps") for name, row in one.items()}
+    for name, row in one.items():
+        if name not in PHYSICS:
+            row["same_heaps_as_today"] = sum(
+                a == b for a, b in zip(heaps[name], heaps["today"], strict=True)
+            )
     report = {
         "benchmark": "datagen",
         "machine": machine(),

@@ -21,6 +21,7 @@ PHYSICS_BEFORE_SPEED_WORK = {
     "sleep": False,
     "rest_window_s": 0.0,
     "rest_check_s": 0.0,
+    "early_reject_drops": 0,
 }
 
 
@@ -72,6 +73,14 @@ class DatagenConfig:
     final_settle_max_steps: int = documented(1500, "most physics steps of the final settle")
     max_penetration_m: float = documented(
         0.001, "a scene whose deepest contact penetration exceeds this is rejected (1 mm)"
+    )
+    early_reject_drops: int = documented(
+        3,
+        "reject an attempt as soon as the finished heap's check would reject it for the same "
+        "reason (an object outside the workspace, a contact deeper than max_penetration_m; "
+        "measured awake) after this many drops in a row, instead of dropping the rest first "
+        "(0: check only the finished heap). An object at rest outside stays there; a deep "
+        "contact that lasts several drops is one the final settle does not resolve either",
     )
     max_scene_attempts: int = documented(
         32,
@@ -161,6 +170,7 @@ class DatagenConfig:
         require_within(self, "rest_check_max_turn_deg", 1e-3, 90.0)
         require_within(self, "rest_check_sleep_tolerance", 0.0, 1e-2)
         require_within(self, "rest_check_tries", 1, 10)
+        require_within(self, "early_reject_drops", 0, 64)
         dmin, dmax = self.contact_solimp
         if not 0.0 < dmin <= dmax < 1.0:
             raise ValueError(

@@ -43,6 +43,7 @@ class SettleParams:
     drop_clearance_m: float
     drop_region_m: float
     max_penetration_m: float
+    early_reject_drops: int
     rest_window_s: float
     rest_max_drift_m: float
     rest_max_turn_deg: float
@@ -143,6 +144,7 @@ def drop_and_settle(
     half_region = params.drop_region_m / 2.0
     active: list[int] = []
     total_steps = 0
+    faults: list[str] = []  # after each drop: what the finished heap's check would reject
     for index in instances:
         radius = scene.assets[scene.instances[index].asset_index].bounding_radius_m
         xy = rng.uniform(-half_region, half_region, size=2)
@@ -154,7 +156,29 @@ def drop_and_settle(
         total_steps += steps
         if not np.all(np.isfinite(data.qpos)):
             return HeapResult(tuple(active), False, "nan", total_steps, float("nan"), False)
+        if params.early_reject_drops > 0:
+            fault = early_check(scene, data, active, params, total_steps)
+            faults.append(fault.reason)
+            recent = faults[-params.early_reject_drops :]
+            if len(recent) == params.early_reject_drops and recent[0] and len(set(recent)) == 1:
+                return fault  # the same fault after early_reject_drops drops: it stays
     return finish_heap(scene, data, active, params, total_steps)
+
+
+def early_check(
+    scene: CompiledScene,
+    data: mujoco.MjData,
+    active: Sequence[int],
+    params: SettleParams,
+    steps: int,
+) -> HeapResult:
+    """The finished heap's stability checks on the heap as it is now, on an awake copy (the heap
+    and who sleeps in it are left as they were). A rejected attempt is cheapest rejected early:
+    an object that has come to rest outside the workspace stays there, and a contact that is
+    still too deep several drops later is one the final settle does not resolve either."""
+    trial = copy.copy(data)
+    wake_all(scene.model, trial)
+    return check_heap(scene, trial, tuple(active), params, steps, True)
 
 
 def finish_heap(
