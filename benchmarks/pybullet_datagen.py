@@ -8,7 +8,8 @@ Both make the same number of scenes from the same decomposed objects (the paper 
 set) under the same rules: 24-32 objects dropped one by one at random orientations over the
 drop region from the heap top plus the clearance, a 5 ms step, settling until every dropped
 object is below 0.02 m/s and 0.5 rad/s (checked every 10 steps, 600 steps at most per drop,
-1,500 at the end), rejection on 1 mm penetration or an object outside the workspace; then a
+1,500 at the end), rejection on 1 mm penetration or an object outside the workspace (early too: the same fault
+after `early_reject_drops` drops in a row rejects the attempt before the rest are dropped); then a
 top-view depth image and instance masks at the image size, COCO RLE of every visible object,
 the 16-bit depth PNG and the annotations written to disk. The toolkit runs its defaults (which
 add sleeping bodies and a rest proof), PyBullet its defaults (50 solver iterations) with
@@ -131,6 +132,7 @@ class BulletHeaps:
         pb, cfg, cid = self.pb, self.cfg, self.client
         half = cfg.drop_region_m / 2
         bodies: list[int] = []
+        faults: list[str] = []
         for k in kinds:
             asset = self.assets[k]
             collision, visual, moments, inertial_quat = self.shapes[k]
@@ -156,8 +158,13 @@ class BulletHeaps:
             self.radius_m[body] = asset.bounding_radius_m
             bodies.append(body)
             self._settle(bodies, cfg.settle_max_steps)
+            if cfg.early_reject_drops > 0:  # the toolkit's early rejection, the same rule
+                faults.append(self._fault(bodies))
+                recent = faults[-cfg.early_reject_drops :]
+                if len(recent) == cfg.early_reject_drops and recent[0] and len(set(recent)) == 1:
+                    return bodies, False
         self._settle(bodies, cfg.final_settle_max_steps)
-        return bodies, self._valid(bodies)
+        return bodies, not self._fault(bodies)
 
     def _top(self, bodies: list[int]) -> float:
         """Highest point of any dropped body's bounding sphere (m); 0 for an empty table."""
@@ -181,15 +188,16 @@ class BulletHeaps:
         self.unsettled += 1
         return False
 
-    def _valid(self, bodies: list[int]) -> bool:
+    def _fault(self, bodies: list[int]) -> str:
+        """Why the heap as it is now would be rejected ("" when it would not)."""
         pb, cid = self.pb, self.client
         half = self.cfg.workspace_size_m / 2
         for b in bodies:
             (x, y, _), _ = pb.getBasePositionAndOrientation(b, physicsClientId=cid)
             if abs(x) > half or abs(y) > half:
-                return False
+                return "outside_workspace"
         depth = [c[8] for c in pb.getContactPoints(physicsClientId=cid)]
-        return -min(depth, default=0.0) <= self.cfg.max_penetration_m
+        return "penetration" if -min(depth, default=0.0) > self.cfg.max_penetration_m else ""
 
     def render(self, size: int) -> tuple[np.ndarray, np.ndarray]:
         """(depth in metres, segmentation: body id or -1) of the top view."""
