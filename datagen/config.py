@@ -77,10 +77,11 @@ class DatagenConfig:
     early_reject_drops: int = documented(
         3,
         "reject an attempt as soon as the finished heap's check would reject it for the same "
-        "reason (an object outside the workspace, a contact deeper than max_penetration_m; "
-        "measured awake) after this many drops in a row, instead of dropping the rest first "
-        "(0: check only the finished heap). An object at rest outside stays there; a deep "
-        "contact that lasts several drops is one the final settle does not resolve either",
+        "fault after this many settled drops in a row (the same objects outside the workspace, "
+        "or the same two bodies in a contact deeper than max_penetration_m; measured on an awake "
+        "copy), instead of dropping the rest first; 0-64, 0: check only the finished heap. "
+        "Attempts are redrawn from the next derived seed either way, so the heaps stay the same "
+        "where no attempt that would have passed is cut short",
     )
     max_scene_attempts: int = documented(
         32,

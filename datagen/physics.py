@@ -144,7 +144,8 @@ def drop_and_settle(
     half_region = params.drop_region_m / 2.0
     active: list[int] = []
     total_steps = 0
-    faults: list[str] = []  # after each drop: what the finished heap's check would reject
+    faults: list[Fault] = []  # after each drop: what the finished heap's check would reject
+    scratch = mujoco.MjData(scene.model) if params.early_reject_drops > 0 else None
     for index in instances:
         radius = scene.assets[scene.instances[index].asset_index].bounding_radius_m
         xy = rng.uniform(-half_region, half_region, size=2)
@@ -152,17 +153,39 @@ def drop_and_settle(
         activate(scene, data, index, np.array([xy[0], xy[1], z]), random_quaternion(rng))
         active.append(index)
         mujoco.mj_forward(scene.model, data)
-        steps, _ = settle(scene, data, active, params, params.max_steps_per_drop)
+        steps, settled = settle(scene, data, active, params, params.max_steps_per_drop)
         total_steps += steps
-        if not np.all(np.isfinite(data.qpos)):
+        if not (np.all(np.isfinite(data.qpos)) and np.all(np.isfinite(data.qvel))):
             return HeapResult(tuple(active), False, "nan", total_steps, float("nan"), False)
-        if params.early_reject_drops > 0:
-            fault = early_check(scene, data, active, params, total_steps)
-            faults.append(fault.reason)
-            recent = faults[-params.early_reject_drops :]
-            if len(recent) == params.early_reject_drops and recent[0] and len(set(recent)) == 1:
-                return fault  # the same fault after early_reject_drops drops: it stays
+        if scratch is None:
+            continue
+        # A drop that did not settle breaks a run of faults: a moving object's deep impact or
+        # roll over the edge may not last.
+        fault = (
+            early_check(scene, data, active, params, total_steps, scratch) if settled else NO_FAULT
+        )
+        faults.append(fault)
+        if lasting(faults, params.early_reject_drops):
+            return replace(fault.result, settled=False)
     return finish_heap(scene, data, active, params, total_steps)
+
+
+class Fault(NamedTuple):
+    """What the finished heap's check would reject a heap for as it is now ("" for nothing), and
+    who: the instances outside the workspace, or the two bodies of the deepest contact."""
+
+    reason: str
+    who: tuple[int, ...]
+    result: HeapResult | None = None
+
+
+NO_FAULT = Fault("", ())
+
+
+def lasting(faults: Sequence[Fault], drops: int) -> bool:
+    """Whether the last `drops` faults are one and the same: the same reason, the same objects."""
+    recent = [(f.reason, f.who) for f in faults[-drops:]]
+    return len(recent) == drops and bool(recent[0][0]) and len(set(recent)) == 1
 
 
 def early_check(
@@ -171,14 +194,30 @@ def early_check(
     active: Sequence[int],
     params: SettleParams,
     steps: int,
-) -> HeapResult:
-    """The finished heap's stability checks on the heap as it is now, on an awake copy (the heap
-    and who sleeps in it are left as they were). A rejected attempt is cheapest rejected early:
-    an object that has come to rest outside the workspace stays there, and a contact that is
-    still too deep several drops later is one the final settle does not resolve either."""
-    trial = copy.copy(data)
-    wake_all(scene.model, trial)
-    return check_heap(scene, trial, tuple(active), params, steps, True)
+    scratch: mujoco.MjData | None = None,
+) -> Fault:
+    """The finished heap's stability checks on the heap as it is now, on an awake copy in
+    `scratch` (the heap and who sleeps in it are left as they were). A rejected attempt is
+    cheapest rejected early: an object that has come to rest outside the workspace stays there,
+    and a contact that is still too deep several drops later is one the final settle does not
+    resolve either."""
+    model = scene.model
+    trial = scratch if scratch is not None else mujoco.MjData(model)
+    mujoco.mj_copyData(trial, model, data)
+    wake_all(model, trial)
+    result = check_heap(scene, trial, tuple(active), params, steps, True)
+    if result.reason == "outside_workspace":
+        half = scene.workspace_size_m / 2.0
+        who = tuple(
+            i for i in active if np.any(np.abs(trial.xpos[scene.instances[i].body_id, :2]) > half)
+        )
+    elif result.reason == "penetration":
+        deepest = int(np.argmin(trial.contact.dist[: trial.ncon]))
+        pair = trial.contact.geom[deepest]
+        who = tuple(sorted(int(model.geom_bodyid[g]) for g in pair))
+    else:
+        who = ()
+    return Fault(result.reason, who, result)
 
 
 def finish_heap(
