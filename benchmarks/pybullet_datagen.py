@@ -8,8 +8,9 @@ Both make the same number of scenes from the same decomposed objects (the paper 
 set) under the same rules: 24-32 objects dropped one by one at random orientations over the
 drop region from the heap top plus the clearance, a 5 ms step, settling until every dropped
 object is below 0.02 m/s and 0.5 rad/s (checked every 10 steps, 600 steps at most per drop,
-1,500 at the end), rejection on 1 mm penetration or an object outside the workspace (early too: the same fault
-after `early_reject_drops` drops in a row rejects the attempt before the rest are dropped); then a
+1,500 at the end), rejection on 1 mm penetration or an object outside the workspace (early
+too: an object outside after `early_reject_drops` settled drops in a row rejects the attempt
+there); then a
 top-view depth image and instance masks at the image size, COCO RLE of every visible object,
 the 16-bit depth PNG and the annotations written to disk. The toolkit runs its defaults (which
 add sleeping bodies and a rest proof), PyBullet its defaults (50 solver iterations) with
@@ -42,7 +43,7 @@ from datagen import coco, writer  # noqa: E402
 from datagen.config import DatagenConfig  # noqa: E402
 from datagen.generate import HeapWorker  # noqa: E402
 from datagen.objects import ObjectAsset, load_assets  # noqa: E402
-from datagen.physics import random_quaternion  # noqa: E402
+from datagen.physics import random_quaternion, stays_outside  # noqa: E402
 from datagen.sim import scene_rng  # noqa: E402
 from pipelines import config as config_mod  # noqa: E402
 from pipelines import runner  # noqa: E402
@@ -132,7 +133,7 @@ class BulletHeaps:
         pb, cfg, cid = self.pb, self.cfg, self.client
         half = cfg.drop_region_m / 2
         bodies: list[int] = []
-        faults: list[str] = []
+        outside: list[set[int]] = []
         for k in kinds:
             asset = self.assets[k]
             collision, visual, moments, inertial_quat = self.shapes[k]
@@ -157,14 +158,13 @@ class BulletHeaps:
             )
             self.radius_m[body] = asset.bounding_radius_m
             bodies.append(body)
-            self._settle(bodies, cfg.settle_max_steps)
+            settled = self._settle(bodies, cfg.settle_max_steps)
             if cfg.early_reject_drops > 0:  # the toolkit's early rejection, the same rule
-                faults.append(self._fault(bodies))
-                recent = faults[-cfg.early_reject_drops :]
-                if len(recent) == cfg.early_reject_drops and recent[0] and len(set(recent)) == 1:
+                outside.append(set(self._outside(bodies)) if settled else set())
+                if stays_outside(outside, cfg.early_reject_drops):
                     return bodies, False
         self._settle(bodies, cfg.final_settle_max_steps)
-        return bodies, not self._fault(bodies)
+        return bodies, self._valid(bodies)
 
     def _top(self, bodies: list[int]) -> float:
         """Highest point of any dropped body's bounding sphere (m); 0 for an empty table."""
@@ -188,16 +188,20 @@ class BulletHeaps:
         self.unsettled += 1
         return False
 
-    def _fault(self, bodies: list[int]) -> str:
-        """Why the heap as it is now would be rejected ("" when it would not)."""
+    def _outside(self, bodies: list[int]) -> list[int]:
+        """The bodies whose centre lies outside the workspace square."""
         pb, cid = self.pb, self.client
         half = self.cfg.workspace_size_m / 2
-        for b in bodies:
-            (x, y, _), _ = pb.getBasePositionAndOrientation(b, physicsClientId=cid)
-            if abs(x) > half or abs(y) > half:
-                return "outside_workspace"
-        depth = [c[8] for c in pb.getContactPoints(physicsClientId=cid)]
-        return "penetration" if -min(depth, default=0.0) > self.cfg.max_penetration_m else ""
+        positions = [pb.getBasePositionAndOrientation(b, physicsClientId=cid)[0] for b in bodies]
+        return [
+            b for b, (x, y, _) in zip(bodies, positions, strict=True) if max(abs(x), abs(y)) > half
+        ]
+
+    def _valid(self, bodies: list[int]) -> bool:
+        if self._outside(bodies):
+            return False
+        depth = [c[8] for c in self.pb.getContactPoints(physicsClientId=self.client)]
+        return -min(depth, default=0.0) <= self.cfg.max_penetration_m
 
     def render(self, size: int) -> tuple[np.ndarray, np.ndarray]:
         """(depth in metres, segmentation: body id or -1) of the top view."""

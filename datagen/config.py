@@ -75,13 +75,12 @@ class DatagenConfig:
         0.001, "a scene whose deepest contact penetration exceeds this is rejected (1 mm)"
     )
     early_reject_drops: int = documented(
-        3,
-        "reject an attempt as soon as the finished heap's check would reject it for the same "
-        "fault after this many settled drops in a row (the same objects outside the workspace, "
-        "or the same two bodies in a contact deeper than max_penetration_m; measured on an awake "
-        "copy), instead of dropping the rest first; 0-64, 0: check only the finished heap. "
-        "Attempts are redrawn from the next derived seed either way, so the heaps stay the same "
-        "where no attempt that would have passed is cut short",
+        2,
+        "reject an attempt as soon as an object has lain outside the workspace after this many "
+        "settled drops in a row (it stays there), instead of dropping the rest first; 0-64, 0: "
+        "only the finished heap is checked. Attempts are redrawn from the next derived seed "
+        "either way: the same heaps, made faster (benchmarks/results/"
+        "datagen_early_reject_2vcpu_1024_100.json)",
     )
     max_scene_attempts: int = documented(
         32,

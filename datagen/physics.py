@@ -144,8 +144,7 @@ def drop_and_settle(
     half_region = params.drop_region_m / 2.0
     active: list[int] = []
     total_steps = 0
-    faults: list[Fault] = []  # after each drop: what the finished heap's check would reject
-    scratch = mujoco.MjData(scene.model) if params.early_reject_drops > 0 else None
+    outside: list[set[int]] = []  # after each drop: the instances outside the workspace
     for index in instances:
         radius = scene.assets[scene.instances[index].asset_index].bounding_radius_m
         xy = rng.uniform(-half_region, half_region, size=2)
@@ -157,67 +156,33 @@ def drop_and_settle(
         total_steps += steps
         if not (np.all(np.isfinite(data.qpos)) and np.all(np.isfinite(data.qvel))):
             return HeapResult(tuple(active), False, "nan", total_steps, float("nan"), False)
-        if scratch is None:
+        if params.early_reject_drops <= 0:
             continue
-        # A drop that did not settle breaks a run of faults: a moving object's deep impact or
-        # roll over the edge may not last.
-        fault = (
-            early_check(scene, data, active, params, total_steps, scratch) if settled else NO_FAULT
-        )
-        faults.append(fault)
-        if lasting(faults, params.early_reject_drops):
-            return replace(fault.result, settled=False)
+        # Only a drop that settled counts: an object still rolling may come back.
+        outside.append(set(outside_workspace(scene, data, active)) if settled else set())
+        if stays_outside(outside, params.early_reject_drops):
+            pen = max_penetration(data)
+            return HeapResult(tuple(active), False, "outside_workspace", total_steps, pen, False)
     return finish_heap(scene, data, active, params, total_steps)
 
 
-class Fault(NamedTuple):
-    """What the finished heap's check would reject a heap for as it is now ("" for nothing), and
-    who: the instances outside the workspace, or the two bodies of the deepest contact."""
-
-    reason: str
-    who: tuple[int, ...]
-    result: HeapResult | None = None
-
-
-NO_FAULT = Fault("", ())
+def outside_workspace(
+    scene: CompiledScene, data: mujoco.MjData, active: Sequence[int]
+) -> tuple[int, ...]:
+    """The `active` instances whose centre lies outside the workspace square."""
+    half = scene.workspace_size_m / 2.0
+    return tuple(
+        i for i in active if np.any(np.abs(data.xpos[scene.instances[i].body_id, :2]) > half)
+    )
 
 
-def lasting(faults: Sequence[Fault], drops: int) -> bool:
-    """Whether the last `drops` faults are one and the same: the same reason, the same objects."""
-    recent = [(f.reason, f.who) for f in faults[-drops:]]
-    return len(recent) == drops and bool(recent[0][0]) and len(set(recent)) == 1
-
-
-def early_check(
-    scene: CompiledScene,
-    data: mujoco.MjData,
-    active: Sequence[int],
-    params: SettleParams,
-    steps: int,
-    scratch: mujoco.MjData | None = None,
-) -> Fault:
-    """The finished heap's stability checks on the heap as it is now, on an awake copy in
-    `scratch` (the heap and who sleeps in it are left as they were). A rejected attempt is
-    cheapest rejected early: an object that has come to rest outside the workspace stays there,
-    and a contact that is still too deep several drops later is one the final settle does not
-    resolve either."""
-    model = scene.model
-    trial = scratch if scratch is not None else mujoco.MjData(model)
-    mujoco.mj_copyData(trial, model, data)
-    wake_all(model, trial)
-    result = check_heap(scene, trial, tuple(active), params, steps, True)
-    if result.reason == "outside_workspace":
-        half = scene.workspace_size_m / 2.0
-        who = tuple(
-            i for i in active if np.any(np.abs(trial.xpos[scene.instances[i].body_id, :2]) > half)
-        )
-    elif result.reason == "penetration":
-        deepest = int(np.argmin(trial.contact.dist[: trial.ncon]))
-        pair = trial.contact.geom[deepest]
-        who = tuple(sorted(int(model.geom_bodyid[g]) for g in pair))
-    else:
-        who = ()
-    return Fault(result.reason, who, result)
+def stays_outside(outside: Sequence[set[int]], drops: int) -> bool:
+    """Whether some object was outside the workspace after each of the last `drops` drops. An
+    object at rest outside stays there (none came back in 100 paper heaps): the attempt is
+    rejected then instead of after the rest are dropped. A deep contact is not rejected early:
+    while its two bodies sleep it cannot resolve, yet the final settle, everything awake, often
+    does (early rejection on it cut short 5 of 100 heaps that would have passed)."""
+    return len(outside) >= drops and bool(set.intersection(*outside[-drops:]))
 
 
 def finish_heap(
@@ -381,9 +346,7 @@ def check_heap(
     if not (np.all(np.isfinite(data.qpos)) and np.all(np.isfinite(data.qvel))):
         return HeapResult(active, False, "nan", steps, float("nan"), settled)
     pen = max_penetration(data)
-    half = scene.workspace_size_m / 2.0
-    xy = data.xpos[[scene.instances[i].body_id for i in active], :2]
-    if np.any(np.abs(xy) > half):
+    if outside_workspace(scene, data, active):
         return HeapResult(active, False, "outside_workspace", steps, pen, settled)
     if pen > params.max_penetration_m:
         return HeapResult(active, False, "penetration", steps, pen, settled)
