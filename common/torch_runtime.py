@@ -27,9 +27,17 @@ def resolve_precision(precision: str, device: torch.device) -> str:
     autocast (AMX / AVX-512-BF16) was ~2.5x faster for Mask R-CNN training on our machines."""
     if precision in ("bf16", "fp32"):
         return precision
+    if precision != "auto":
+        raise ValueError(f"precision must be auto, bf16 or fp32, not {precision!r}")
+    return "bf16" if native_bf16(device) else "fp32"
+
+
+def native_bf16(device: torch.device) -> bool:
+    """Whether the device runs bf16 in hardware (a CUDA GPU that supports it; on a CPU,
+    oneDNN's check for AVX-512-BF16 or AMX)."""
     if device.type == "cuda":
-        return "bf16" if torch.cuda.is_bf16_supported() else "fp32"
-    return "bf16" if torch.ops.mkldnn._is_mkldnn_bf16_supported() else "fp32"
+        return torch.cuda.is_bf16_supported()
+    return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
 
 
 @contextlib.contextmanager

@@ -122,10 +122,15 @@ def _add_mesh(
     maxhullvert: int,
     closed: bool = True,
 ):
+    faces = np.asarray(faces, np.int32)
+    if not closed:
+        # The renderer culls back faces, so an open surface would vanish wherever the camera
+        # sees its inside (a bowl from above): give it both sides.
+        faces = np.concatenate([faces, faces[:, ::-1]])
     mesh = spec.add_mesh()
     mesh.name = name
     mesh.uservert = np.asarray(vertices, np.float64).ravel().tolist()
-    mesh.userface = np.asarray(faces, np.int32).ravel().tolist()
+    mesh.userface = faces.ravel().tolist()
     mesh.maxhullvert = maxhullvert
     if not closed:  # an open surface has no volume for MuJoCo to compute (a visual mesh only)
         mesh.inertia = mujoco.mjtMeshInertia.mjMESH_INERTIA_SHELL

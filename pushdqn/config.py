@@ -28,7 +28,8 @@ class PushDQNConfig:
     max_objects: int = documented(34, "most objects of a training heap")
     max_pushes: int = documented(30, "an episode fails after this many pushes")
     camera_px: int = documented(
-        0, "camera image side (0: the size the Mask-RG scorer was trained on)"
+        0,
+        "camera image side (0: the scorer's native size, its dataset's images, not its training crops)",
     )
     optimizer: Literal["sgd", "adamw"] = documented("sgd", "sgd (the paper) or adamw")
     lr: float = documented(1e-4, "learning rate")

@@ -77,10 +77,10 @@ def test_vpg_heuristic_pushes_into_a_rising_edge():
 
 
 def test_vpg_heuristic_on_an_empty_table_falls_back_to_random():
-    push = VPGPushHeuristic().act(
-        {"height_m": np.zeros((SIDE, SIDE), np.float32)}, np.random.default_rng(4)
-    )
-    assert 0 <= push.row < SIDE
+    obs = {"height_m": np.zeros((SIDE, SIDE), np.float32)}
+    pushes = [VPGPushHeuristic().act(obs, np.random.default_rng(s)) for s in range(4)]
+    assert pushes == [RandomPush().act(obs, np.random.default_rng(s)) for s in range(4)]
+    assert len(set(pushes)) > 1  # a random push each time, not one fixed fallback
 
 
 def test_random_beside_starts_on_free_table_just_before_an_object():

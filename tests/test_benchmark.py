@@ -418,7 +418,7 @@ def _scene_objects(scene_file: Path) -> list[dict]:
     return json.loads(scene_file.read_text())["objects"]
 
 
-def test_play_scores_as_the_benchmark_does(heaps_dir, tmp_path, monkeypatch):
+def test_play_builds_its_scorer_as_the_benchmark_does(heaps_dir, tmp_path, monkeypatch):
     # `pipelines play` builds its environment with the benchmark's builder: the scorer keeps the
     # proposals and device of [pushdqn_eval] (not the checkpoint's own 50 here) and the camera
     # renders at the scorer's training size.

@@ -147,13 +147,23 @@ def worker(frozen_blocks_assets):
 
 
 def test_task2_heaps_reload_to_the_same_depth(worker):
-    for path in sorted((BENCHMARK / "task2").glob("heap_*.json"))[:3]:
+    """A heap posed after another renders as it did the first time: posing leaves nothing of
+    the last heap behind, and the file's poses resolve to the same scene either way."""
+    paths = sorted((BENCHMARK / "task2").glob("heap_*.json"))[:3]
+    first = {}
+    for path in paths:
         objects_ = json.loads(path.read_text())["objects"]
-        load_heap(path, worker.scene)  # asset hashes match the frozen meshes
         entries = [{**o, "instance_id": k + 1} for k, o in enumerate(objects_)]
-        first, second = worker.pose_scene(entries), worker.pose_scene(entries)
-        assert np.abs(first.depth_m - second.depth_m).max() < 1e-3
-        assert len(np.unique(first.instance_ids)) > 20  # most of the 30 blocks are visible
+        first[path] = worker.pose_scene(entries)
+        assert len(np.unique(first[path].instance_ids)) > 20  # most of the 30 blocks are visible
+    for path in reversed(paths):
+        worker.place(load_heap(path, worker.scene))  # asset hashes match the frozen meshes
+        again = worker.capture(rgb=False)
+        np.testing.assert_array_equal(again.depth_m, first[path].depth_m)
+        np.testing.assert_array_equal(again.instance_ids, first[path].instance_ids)
+    # The heaps differ, so a pose that did not change the scene would have been caught.
+    a, b = (first[p].depth_m for p in paths[:2])
+    assert np.mean(np.abs(a - b) > 1e-3) > 0.1
 
 
 def test_a_heap_of_other_meshes_is_refused(worker, tmp_path):

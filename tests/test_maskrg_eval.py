@@ -19,6 +19,7 @@ from maskrg.checkpoint import model_meta, save_checkpoint
 from maskrg.cocoeval import BACKENDS
 from maskrg.config import MaskRGEvalConfig, ModelConfig
 from maskrg.data import DepthCocoDataset, Preprocessing
+from maskrg.eval_coco import coco_gt
 from maskrg.eval_report import fmt_stat
 from maskrg.matching import coco_greedy_assign, coco_greedy_match, ranking_iou
 from maskrg.model import build_model
@@ -269,7 +270,16 @@ def test_report_of_a_checkpoint_has_every_section_and_figure(maskrg_dataset, tmp
         (png,) = (out / "overlays").glob(f"{kind}_*.png")
         assert f"]({png.relative_to(out)})" in report
     assert json.loads((out / "metrics.json").read_text()) == json.loads(json.dumps(metrics))
-    assert isinstance(json.loads((out / "predictions.json").read_text()), list)
+    # predictions.json is the COCO result list the stats came from: every entry decodes to its
+    # image's size, and pycocotools run on the file alone gives the report's segm stats.
+    predictions = json.loads((out / "predictions.json").read_text())
+    dataset = DepthCocoDataset(maskrg_dataset, "test", PREP, max_images=3)
+    sizes = {im["id"]: (im["height"], im["width"]) for im in dataset.images}
+    assert predictions and {p["image_id"] for p in predictions} <= set(sizes)
+    for p in predictions:
+        assert mask_utils.decode(p["segmentation"]).shape == sizes[p["image_id"]]
+    again = cocoeval.evaluate(coco_gt(dataset), predictions, "segm", "pycocotools")
+    assert again.stats == metrics["coco"]["segm"]["pycocotools"]
     assert metrics["n_images"] == 3 and metrics["inference_ms"]["n"] == 2  # warm-up left out
     assert metrics["checkpoint_meta"]["epoch"] == 0
     assert metrics["checkpoint_meta"]["model_config"]["backbone"] == "resnet18_fpn"

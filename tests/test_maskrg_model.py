@@ -52,14 +52,19 @@ def test_transform_keeps_the_native_size_unless_told():
 def test_eval_mode_returns_detections_in_the_input_frame_and_respects_the_threshold():
     torch.manual_seed(0)
     model = build_model(replace(SMALL, backbone="resnet18_fpn", score_threshold=0.0), 96).eval()
+    image = torch.randn(3, 96, 96)
     with torch.no_grad():
-        (out,) = model([torch.randn(3, 96, 96)])
-    assert out["masks"].shape[1:] == (1, 96, 96)
-    assert len(out["scores"]) <= 100
-    set_score_threshold(model, 0.99)  # an untrained model is never that sure
+        (out,) = model([image])
+    n = len(out["scores"])
+    assert n > 0 and out["masks"].shape == (n, 1, 96, 96) and out["boxes"].shape == (n, 4)
+    assert (out["boxes"] >= 0).all() and (out["boxes"] <= 96).all()
+    # The same image at a threshold of the median score keeps exactly the detections above it.
+    t = float(out["scores"].median())
+    set_score_threshold(model, t)
     with torch.no_grad():
-        (out,) = model([torch.randn(3, 96, 96)])
-    assert len(out["scores"]) == 0
+        (strict,) = model([image])
+    assert (strict["scores"] > t).all()
+    assert 0 < len(strict["scores"]) == int((out["scores"] > t).sum()) < n
 
 
 def test_config_rejects_bad_values():
@@ -73,11 +78,23 @@ def test_precision_resolution():
     cpu = torch.device("cpu")
     assert resolve_precision("fp32", cpu) == "fp32"
     assert resolve_precision("bf16", cpu) == "bf16"
-    assert resolve_precision("auto", cpu) in ("bf16", "fp32")
+    with pytest.raises(ValueError, match="auto, bf16 or fp32"):
+        resolve_precision("fp16", cpu)
     with autocast(cpu, "bf16"):
         assert torch.mm(torch.ones(2, 2), torch.ones(2, 2)).dtype == torch.bfloat16
     with autocast(cpu, "fp32"):
         assert torch.mm(torch.ones(2, 2), torch.ones(2, 2)).dtype == torch.float32
+
+
+@pytest.mark.parametrize("native", [True, False])
+def test_auto_precision_follows_the_hardware(monkeypatch, native):
+    import common.torch_runtime as runtime
+
+    seen = []
+    monkeypatch.setattr(runtime, "native_bf16", lambda device: seen.append(device) or native)
+    for device in (torch.device("cpu"), torch.device("cuda")):
+        assert resolve_precision("auto", device) == ("bf16" if native else "fp32")
+    assert [d.type for d in seen] == ["cpu", "cuda"]
 
 
 @pytest.mark.parametrize(("roi_size", "channels"), [(14, 256), (28, 64)])

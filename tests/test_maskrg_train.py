@@ -110,6 +110,11 @@ def test_a_checkpoint_loads_as_a_frozen_model_with_its_preprocessing(uninterrupt
     model, prep, meta = load_model(uninterrupted / "checkpoints" / "best.pt")
     assert not model.training and not any(p.requires_grad for p in model.parameters())
     assert prep == _expected_preprocessing(maskrg_dataset)
+    # best.pt is the validation with the highest segm AP (the first of equals).
+    val = [json.loads(line) for line in (uninterrupted / "val_log.jsonl").read_text().splitlines()]
+    top = max(v["segm"]["AP"] for v in val)
+    first_top = next(v for v in val if v["segm"]["AP"] == top)
+    assert meta["best"]["value"] == top and meta["best"]["iteration"] == first_top["iteration"]
     assert meta["iteration"] == meta["best"]["iteration"]
 
 

@@ -191,17 +191,16 @@ def test_the_remesh_rung_gives_a_closed_solid_of_about_the_right_volume():
 
 
 def test_an_imported_open_surface_decomposes_from_its_proxy_and_renders(tmp_path):
-    import mujoco
-
+    from datagen.poses import PlacedPose
     from datagen.scene import build_spec
-    from datagen.sim import camera_of
+    from datagen.sim import HeapSim, camera_of
     from tests.conftest import tiny_datagen_config
 
     src = tmp_path / "src"
     src.mkdir()
     bowl = trimesh.creation.icosphere(3, 20.0)
     bowl = trimesh.Trimesh(bowl.vertices, bowl.faces[bowl.triangles_center[:, 2] < -5.0])
-    bowl.export(src / "cap.ply")  # an open, non-closed cap of a sphere
+    bowl.export(src / "cap.ply")  # an open bowl: the lower cap of a sphere, opening upwards
     report = _import(src, tmp_path, scale=MM)
     assert report.repairs["cap"]["rung"] == "pieces" and report.repairs["cap"]["proxy"]
     obj_set = object_sets.load_set("foreign", tmp_path / "objects")
@@ -216,8 +215,18 @@ def test_an_imported_open_surface_decomposes_from_its_proxy_and_renders(tmp_path
     cfg = tiny_datagen_config()
     model = build_spec([asset], camera_of(cfg), cfg.workspace_size_m, cfg.timestep_s).compile()
     assert model.nmesh == len(asset.hulls) + 1
-    data = mujoco.MjData(model)
-    mujoco.mj_forward(model, data)
+    # Rendered from above, where the camera looks into the bowl (its inside, a back face),
+    # it stands above the table where its label is, and nowhere else.
+    sim = HeapSim([asset], cfg)
+    try:
+        sim.place([PlacedPose(0, np.array([0.0, 0.0, 0.03]), np.array([1.0, 0.0, 0.0, 0.0]))])
+        frame = sim.capture(rgb=False)
+    finally:
+        sim.close()
+    on_cap = frame.instance_ids == 1
+    table_m = float(np.median(frame.depth_m[~on_cap]))
+    assert on_cap.sum() > 20 and (frame.depth_m[on_cap] < table_m - 0.005).all()
+    assert np.abs(frame.depth_m[~on_cap] - table_m).max() < 1e-3
     # The contact sheet draws the open surface's edges over its proxy's hulls.
     from datagen import object_sheet
 

@@ -36,13 +36,27 @@ def test_a_checkpoint_reads_back_as_written_with_its_format(tmp_path):
 
 def test_a_trained_network_acts_from_its_checkpoint(tmp_path):
     from pushdqn.eval_policies import QPolicy
+    from pushdqn.train import greedy_push
 
-    save_checkpoint(tmp_path / "last.pt", _state())
+    state = _state()
+    save_checkpoint(tmp_path / "last.pt", state)
     policy = QPolicy(tmp_path / "last.pt", device="cpu")
     assert policy.trained_iterations == 7 and policy.precision == "fp32"
-    obs = {"colour": np.zeros((32, 32, 3), np.uint8), "height_m": np.zeros((32, 32), np.float32)}
-    push = policy.act(obs, np.random.default_rng(0))
-    assert 0 <= push.row < 32 and 0 <= push.col < 32
+    for key, tensor in policy.net.state_dict().items():
+        assert torch.equal(tensor, state["net"][key]), key
+    rng = np.random.default_rng(0)
+    obs = {
+        "colour": rng.integers(0, 256, (32, 32, 3), dtype=np.uint8),
+        "height_m": rng.uniform(0.0, 0.05, (32, 32)).astype(np.float32),
+    }
+    # The push is the argmax of the saved network's Q-map on this observation.
+    net = PushQNet("light")
+    net.load_state_dict(state["net"])
+    with torch.no_grad():
+        q = net.eval()(
+            torch.from_numpy(obs["colour"])[None], torch.from_numpy(obs["height_m"])[None]
+        )
+    assert policy.act(obs, np.random.default_rng(1)) == greedy_push(q[0].float())
 
 
 def test_a_missing_checkpoint_says_how_to_make_one(tmp_path):

@@ -94,7 +94,7 @@ def test_a_finished_run_asked_for_more_continues_as_one_long_run(env, tmp_path):
     assert "pipelines run train-pushdqn --force --set pushdqn.iterations=5" in str(e.value)
 
 
-def test_updates_on_a_fixed_batch_reduce_the_loss(tmp_path):
+def test_updates_on_a_fixed_batch_move_q_to_the_labels(tmp_path):
     torch.manual_seed(0)
     store = StateStore(tmp_path)
     rng = np.random.default_rng(0)
@@ -120,8 +120,35 @@ def test_updates_on_a_fixed_batch_reduce_the_loss(tmp_path):
         torch.device("cpu"),
         "fp32",
     )
-    losses = [learner.update(batch, np.ones(2), store)[0] for _ in range(25)]
-    assert np.mean(losses[-3:]) < 0.2 * np.mean(losses[:3])
+
+    def q_executed() -> np.ndarray:
+        """Q of each transition's executed push, as the update sees it (train mode)."""
+        net.train()
+        out = []
+        for t in batch:
+            colour, height = store.load(t.state)
+            with torch.no_grad():
+                q = net(
+                    torch.from_numpy(colour)[None],
+                    torch.from_numpy(height)[None],
+                    directions=[t.action[0]],
+                )
+            out.append(float(q[0, 0, t.action[1], t.action[2]]))
+        return np.array(out)
+
+    rewards = np.array([t.reward for t in batch])
+    before = q_executed()
+    # Both transitions are terminal, so Eq. 3's label is the reward: the first loss is the
+    # Huber loss of Q - r, and the TD errors are Q - r.
+    loss, td = learner.update(batch, np.ones(2), store)
+    delta = np.abs(before - rewards)
+    d = cfg.huber_delta
+    huber = np.where(delta < d, 0.5 * delta**2, d * (delta - 0.5 * d))
+    assert loss == pytest.approx(huber.mean(), rel=1e-4)
+    np.testing.assert_allclose(td, before - rewards, rtol=1e-4, atol=1e-6)
+    for _ in range(24):
+        learner.update(batch, np.ones(2), store)
+    assert (np.abs(q_executed() - rewards) < delta).all()  # each Q moved towards its label
     # The TD errors become the transitions' priorities.
     for t in batch:
         replay.add(t)

@@ -131,12 +131,19 @@ def test_the_scorer_runs_a_checkpoint_on_a_depth_image(tmp_path):
     ids = np.zeros((64, 64), np.int32)
     ids[10:30, 10:30] = 1
     depth = np.where(ids > 0, 0.70, 0.75).astype(np.float32)
-    # An untrained model is never 99.9% sure: nothing counts, every object is a false negative.
+    # At confidence 0 every detection the model makes counts.
     scorer = Scorer(
-        tmp_path / "m.pt", confidence_threshold=0.999, iou_threshold=0.85, precision="fp32"
+        tmp_path / "m.pt", confidence_threshold=0.0, iou_threshold=0.85, precision="fp32"
     )
     scored = scorer(depth, ids, n_objects=2)
-    s = scored.score
-    assert (s.n_true, s.n_false_neg) == (0, 2) and s.score == pytest.approx(-0.04)
-    # The prediction the score came from travels with it (the push environment's info).
-    assert scorer.last_ms > 0 and scored.prediction.masks.shape[1:] == (64, 64)
+    pred = scored.prediction  # the masks the score came from travel with it (the env's info)
+    assert len(pred.scores) > 0 and pred.masks.shape == (len(pred.scores), 64, 64)
+    assert scored.score == segmentation_score(pred, ids, 2, 0.0, 0.85)
+    # The model's own score threshold drops exactly the detections below it, before the mask
+    # head: the same detections above the threshold are left.
+    t = float(np.median(pred.scores))
+    strict = Scorer(tmp_path / "m.pt", confidence_threshold=t, iou_threshold=0.85, precision="fp32")
+    kept = strict.predict(depth)
+    above = pred.scores > t
+    assert 0 < len(kept.scores) == int(above.sum()) < len(pred.scores)
+    np.testing.assert_allclose(kept.scores, pred.scores[above], atol=1e-5)
