@@ -195,7 +195,9 @@ def _train(
     meta = model_meta(cfg.model, native_size, prep)
     iteration, best = 0, {"metric": "segm AP", "value": -1.0, "iteration": 0}
     if last_path.is_file():
-        state = load_checkpoint(last_path, map_location=device)
+        # Read on the CPU: set_rng_state takes only CPU tensors (a CUDA-mapped RNG state is
+        # refused), and load_state_dict moves weights and optimizer state to the model's device.
+        state = load_checkpoint(last_path, map_location="cpu")
         net.load_state_dict(state["model"])
         optimizer.load_state_dict(state["optimizer"])
         scheduler.load_state_dict(state["scheduler"])

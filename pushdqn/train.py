@@ -161,7 +161,9 @@ def train(
     rng = np.random.default_rng(np.random.SeedSequence([seed, 1]))
     iteration, episode, obs, state_id = 0, 0, None, None
     if ckpt.is_file():
-        state = load_checkpoint(ckpt, map_location=device)
+        # Read on the CPU: set_rng_state takes only CPU tensors (a CUDA-mapped RNG state is
+        # refused), and load_state_dict moves weights and optimizer state to the model's device.
+        state = load_checkpoint(ckpt, map_location="cpu")
         net.load_state_dict(state["net"])
         if target is not None:
             target.load_state_dict(state["target"])
