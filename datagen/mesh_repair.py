@@ -74,7 +74,9 @@ def clean(mesh: trimesh.Trimesh, label: str) -> tuple[trimesh.Trimesh, list[str]
             f"{label}: {bad} vertices are NaN or infinite; fix the file in a mesh editor"
         )
     steps = []
-    mesh = mesh.copy()
+    # Geometry only (the objects are textureless): with texture coordinates kept, vertices at a
+    # UV seam would not merge and a closed textured mesh would read as open patches.
+    mesh = trimesh.Trimesh(mesh.vertices, mesh.faces, process=False)
     n_vertices, n_faces = len(mesh.vertices), len(mesh.faces)
     mesh.merge_vertices()
     mesh.update_faces(mesh.nondegenerate_faces())

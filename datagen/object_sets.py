@@ -173,7 +173,9 @@ def _read_source(obj_set: ObjectSet, spec: ObjectSpec, source: str) -> trimesh.T
         return shapes.build_shape(set_name, shape)
     if source.endswith(FROZEN_SUFFIX):
         return _load_frozen_mesh(obj_set.root / source, spec if source == spec.source else None)
-    mesh = trimesh.load(obj_set.root / source, force="mesh", process=True)
+    loaded = trimesh.load(obj_set.root / source, force="mesh", process=False)
+    # Geometry only, then merged: texture coordinates would keep UV seams split.
+    mesh = trimesh.Trimesh(loaded.vertices, loaded.faces, process=True)
     if spec.scale != 1.0:
         mesh.apply_scale(spec.scale)
     return mesh

@@ -9,6 +9,7 @@ import math
 from pathlib import Path
 
 import numpy as np
+import PIL.Image
 import pytest
 import trimesh
 
@@ -85,6 +86,13 @@ def foreign(tmp_path) -> Path:
     ball = trimesh.creation.icosphere(subdivisions=2, radius=15.0)
     ball.visual.vertex_colors = np.tile([200, 120, 40, 255], (len(ball.vertices), 1))
     ball.export(src / "scan.ply", vertex_normal=True)
+    # A textured GLB: a closed box whose vertices are split at every UV seam (one set per face).
+    seams = box.vertices[box.faces].reshape(-1, 3)
+    uv = np.random.default_rng(0).random((len(seams), 2))
+    texture = trimesh.visual.TextureVisuals(uv=uv, image=PIL.Image.new("RGB", (8, 8)))
+    trimesh.Trimesh(
+        seams, np.arange(len(seams)).reshape(-1, 3), visual=texture, process=False
+    ).export(src / "textured.glb")
     # OBJ with quads (faces of four vertices), written by hand.
     (src / "quads.obj").write_text(_quad_box_obj(BOX_MM))
     # Rejected: an empty file and NaN coordinates.
@@ -114,7 +122,7 @@ def test_each_awkward_file_imports_with_its_repair_or_is_rejected_by_name(foreig
     assert "empty" in rejected["empty.obj"] and "NaN" in rejected["nan.obj"]
     repairs = report.repairs
     assert set(repairs) == {
-        "open_box", "tube_and_box", "soup", "overlap", "two_nodes", "scan", "quads"
+        "open_box", "tube_and_box", "soup", "overlap", "two_nodes", "scan", "quads", "textured"
     }  # fmt: skip
     steps = {name: " | ".join(r["steps"]) for name, r in repairs.items()}
     assert repairs["open_box"]["rung"] == "clean" and "filled small holes" in steps["open_box"]
@@ -122,12 +130,14 @@ def test_each_awkward_file_imports_with_its_repair_or_is_rejected_by_name(foreig
     assert repairs["tube_and_box"]["rung"] == "pieces"
     assert "replaced by its convex hull" in steps["tube_and_box"]
     assert "overlaps counted once" in steps["overlap"] and repairs["overlap"]["proxy"]
-    for name in ("open_box", "soup", "quads", "scan", "two_nodes"):
-        assert not repairs[name]["proxy"], name  # closed after cleaning: its own proxy
+    # A closed surface, textured or not, is closed after cleaning: its own proxy.
+    for name in ("open_box", "soup", "quads", "scan", "two_nodes", "textured"):
+        assert not repairs[name]["proxy"] and repairs[name]["rung"] == "clean", name
 
     truth_m3 = {
         "open_box": BOX_M3,
         "soup": BOX_M3,
+        "textured": BOX_M3,
         "quads": BOX_M3,
         "two_nodes": 2 * BOX_M3,  # the second node moved clear of the first
         "overlap": 1.5 * BOX_M3,  # overlaps counted once
