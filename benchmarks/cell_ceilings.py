@@ -57,6 +57,7 @@ def main() -> None:
         "overrides": args.set,
         "cells": list(cfg.pushdqn_eval.cells),
         "scorer_proposals": cfg.pushdqn_eval.scorer_proposals,
+        "scorer_foreground_min_height_m": cfg.pushdqn_eval.scorer_foreground_min_height_m,
         "scorers": {},
     }
     for checkpoint in args.checkpoint:

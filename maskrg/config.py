@@ -16,6 +16,10 @@ from common.config_fields import documented, documented_factory
 # Design section 10: (mask / confidence threshold, success threshold) per condition of the
 # paper's benchmark. The scorer's thresholds; the M ceiling of eval-maskrg reports each.
 CONDITIONS = {1: (0.80, 0.85), 2: (0.85, 0.85), 3: (0.85, 0.90)}
+# The scorer cuts every predicted mask to the pixels standing more than this above the table
+# (maskrg.inference.keep_above_table; 0: not cut). Ground truth has 0.05 % of its pixels at or
+# below 0.5 mm (simulated depth has no noise; a real camera's wants more).
+FOREGROUND_MIN_HEIGHT_M = 0.0005
 
 Backbone = Literal["resnet50_fpn", "resnet18_fpn", "mobilenet_v3_fpn"]
 Norm = Literal["batch", "group"]
@@ -203,6 +207,11 @@ class MaskRGEvalConfig:
         0.0, "only detections above this confidence count for the recall tables (0: COCO-style)"
     )
     overlays: int = documented(3, "best and worst scenes drawn as overlays (each)")
+    foreground_min_height_m: float = documented(
+        FOREGROUND_MIN_HEIGHT_M,
+        "cut predicted masks to the pixels more than this above the table, as the scorer does "
+        "(0: the model's masks as they are)",
+    )
     ceiling_conditions: tuple[tuple[float, float], ...] = documented(
         tuple(CONDITIONS.values()),
         "(mask/confidence threshold, success threshold) pairs the M ceiling is measured at on "
@@ -217,6 +226,11 @@ class MaskRGEvalConfig:
     def __post_init__(self) -> None:
         if self.max_images < 0 or self.overlays < 0 or self.threads < 0:
             raise ValueError("max_images, overlays and threads must be >= 0")
+        if not 0.0 <= self.foreground_min_height_m < 0.05:
+            raise ValueError(
+                f"foreground_min_height_m {self.foreground_min_height_m}: use metres in [0, 0.05)"
+                " (0 turns the cut off)"
+            )
         if not self.recall_ious or not all(0.0 < t < 1.0 for t in self.recall_ious):
             raise ValueError(f"recall_ious must be IoUs in (0, 1), got {self.recall_ious}")
         if not 0.0 <= self.score_threshold < 1.0 or not 0.0 <= self.recall_confidence < 1.0:

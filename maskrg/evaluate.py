@@ -51,7 +51,7 @@ from maskrg.eval_coco import (
 )
 from maskrg.eval_figures import draw_overlays, plot_pr_curves, plot_recall_by_type
 from maskrg.eval_report import build_report, fmt_stat
-from maskrg.inference import coco_results, prepare_for_inference, timed_predict
+from maskrg.inference import coco_results, prepare_for_inference, timed_predict_depth
 from maskrg.matching import ImageEval, image_evals, image_quality, ranking_iou
 from maskrg.model import set_score_threshold
 from maskrg.recall import iou_key, recall_tables
@@ -85,15 +85,19 @@ def run_inference(
     device: torch.device,
     precision: str,
     log: logging.Logger,
+    foreground_min_height_m: float = 0.0,
 ) -> tuple[list[dict], list[float]]:
     """COCO results of the model on every image, one image at a time (the latency a scorer sees),
-    and each image's wall time in ms."""
+    masks cut to the pixels above the table (maskrg.inference.keep_above_table), and each
+    image's wall time in ms."""
     results: list[dict] = []
     times: list[float] = []
     step = max(1, len(dataset) // 10)
     for index in range(len(dataset)):
-        image, _ = dataset[index]
-        pred, ms = timed_predict(model, image, device, precision)
+        depth = dataset.depth_m(index)
+        pred, ms = timed_predict_depth(
+            model, dataset.preprocessing, depth, device, precision, foreground_min_height_m
+        )
         results.extend(coco_results(dataset.images[index]["id"], pred))
         times.append(ms)
         if (index + 1) % step == 0 or index + 1 == len(dataset):
@@ -222,12 +226,13 @@ def evaluate_checkpoint(
         device,
         precision,
     )
-    results, times = run_inference(model, dataset, device, precision, log)
+    cut_m = cfg.foreground_min_height_m
+    results, times = run_inference(model, dataset, device, precision, log, cut_m)
     ceiling = None
     if layouts_dir is not None:
         conditions = cfg.ceiling_conditions
         ceiling = measure_ceiling(
-            model, preprocessing, layouts_dir, conditions, device, precision, log
+            model, preprocessing, layouts_dir, conditions, device, precision, log, cut_m
         )
     del model
     inference = {
@@ -236,6 +241,7 @@ def evaluate_checkpoint(
         "precision": precision,
         "threads": torch.get_num_threads(),
         "score_threshold": cfg.score_threshold,
+        "foreground_min_height_m": cut_m,
     }
     return evaluate_predictions(
         dataset, results, out_dir, cfg, log, inference, Path(checkpoint), meta, ceiling

@@ -20,7 +20,8 @@ import torch
 
 from common.torch_runtime import resolve_device, resolve_precision
 from maskrg.checkpoint import load_model
-from maskrg.inference import Prediction, prepare_for_inference, timed_predict
+from maskrg.config import FOREGROUND_MIN_HEIGHT_M
+from maskrg.inference import Prediction, prepare_for_inference, timed_predict_depth
 from maskrg.model import set_score_threshold
 
 FALSE_NEGATIVE_PENALTY = 0.02  # Eq. 1
@@ -140,7 +141,8 @@ class Scorer:
     """A frozen Mask-RG checkpoint as the reward generator: depth in metres -> SegScore.
 
     The model's own score threshold is set to the confidence threshold, so detections that could
-    never count are dropped before the mask head runs (the main saving on a CPU)."""
+    never count are dropped before the mask head runs (the main saving on a CPU). Masks are cut
+    to the pixels more than `foreground_min_height_m` above the table (0: not cut)."""
 
     def __init__(
         self,
@@ -150,6 +152,7 @@ class Scorer:
         device: str = "auto",
         precision: str = "auto",
         proposals: tuple[int, int] | None = None,
+        foreground_min_height_m: float = FOREGROUND_MIN_HEIGHT_M,
     ) -> None:
         self.device = resolve_device(device)
         self.precision = resolve_precision(precision, self.device)
@@ -160,11 +163,18 @@ class Scorer:
             set_test_proposals(self.model, *proposals)
         self.confidence_threshold = confidence_threshold
         self.iou_threshold = iou_threshold
+        self.foreground_min_height_m = foreground_min_height_m
         self.last_ms = 0.0
 
     def predict(self, depth_m: np.ndarray) -> Prediction:
-        image = self.preprocessing.to_tensor(depth_m)
-        pred, self.last_ms = timed_predict(self.model, image, self.device, self.precision)
+        pred, self.last_ms = timed_predict_depth(
+            self.model,
+            self.preprocessing,
+            depth_m,
+            self.device,
+            self.precision,
+            self.foreground_min_height_m,
+        )
         return pred
 
     def __call__(

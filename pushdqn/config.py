@@ -11,7 +11,10 @@ from dataclasses import dataclass
 from typing import Literal
 
 from common.config_fields import documented
-from maskrg.config import CONDITIONS  # the paper's conditions (the scorer owns them)
+from maskrg.config import (  # the paper's conditions and the mask cut (the scorer owns them)
+    CONDITIONS,
+    FOREGROUND_MIN_HEIGHT_M,
+)
 
 
 @dataclass(frozen=True)
@@ -65,6 +68,10 @@ class PushDQNConfig:
     )
     scorer_proposals: int = documented(
         300, "RPN proposals the scorer keeps (fewer: faster, see README)"
+    )
+    scorer_foreground_min_height_m: float = documented(
+        FOREGROUND_MIN_HEIGHT_M,
+        "the scorer cuts its masks to the pixels more than this above the table (0: not cut)",
     )
     scorer_checkpoint: str = documented(
         "",

@@ -100,7 +100,14 @@ def measure_cell_ceilings(
     by_task = conditions_by_task(cfg)
     lowest = min(CONDITIONS[c][0] for conditions in by_task.values() for c in conditions)
     proposals = (cfg.scorer_proposals, cfg.scorer_proposals)
-    scorer = Scorer(Path(scorer_checkpoint), lowest, lowest, device=cfg.device, proposals=proposals)
+    scorer = Scorer(
+        Path(scorer_checkpoint),
+        lowest,
+        lowest,
+        device=cfg.device,
+        proposals=proposals,
+        foreground_min_height_m=cfg.scorer_foreground_min_height_m,
+    )
     camera_px = config.pushdqn.camera_px or int(scorer.meta["native_size"])
     ceilings: dict[str, dict] = {}
     for task, conditions in by_task.items():
@@ -129,6 +136,7 @@ def measure_cell_ceilings(
             scorer.device,
             scorer.precision,
             log,
+            scorer.foreground_min_height_m,
         )
         for condition, entry in zip(conditions, section["conditions"], strict=True):
             ceilings[f"task{task}:{condition}"] = {

@@ -11,7 +11,7 @@ import re
 from dataclasses import dataclass
 
 from common.config_fields import documented
-from pushdqn.config import CONDITIONS
+from pushdqn.config import CONDITIONS, FOREGROUND_MIN_HEIGHT_M
 
 CELL_PATTERN = re.compile(r"^task(\d+):(\d+)$")
 
@@ -56,6 +56,11 @@ class PushDQNEvalConfig:
     )
     scorer_proposals: int = documented(
         300, "RPN proposals the scorer keeps (the training environment's setting by default)"
+    )
+    scorer_foreground_min_height_m: float = documented(
+        FOREGROUND_MIN_HEIGHT_M,
+        "the scorer cuts its masks to the pixels more than this above the table (0: not cut; "
+        "the training environment's setting by default)",
     )
     recordings: int = documented(
         1, "rerun recordings per policy: its first N episodes of strip_cell"

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from maskrg.config import FOREGROUND_MIN_HEIGHT_M
 from pushdqn.env import EnvConfig, PushEnv
 
 
@@ -23,6 +24,7 @@ class ScoredEnvSpec:
     success_threshold: float  # an episode succeeds when M exceeds it
     max_pushes: int
     scorer_proposals: int = 300  # RPN proposals per level and kept after NMS
+    scorer_foreground_min_height_m: float = FOREGROUND_MIN_HEIGHT_M  # masks cut above the table
     camera_px: int = 0  # 0: the size the scorer was trained on
     device: str = "auto"
     min_objects: int = EnvConfig.min_objects  # of a random heap (reset without a heap file)
@@ -48,6 +50,7 @@ def make_scored_env(assets: list[Any], datagen_cfg: Any, spec: ScoredEnvSpec) ->
         spec.iou,
         device=spec.device,
         proposals=proposals,
+        foreground_min_height_m=spec.scorer_foreground_min_height_m,
     )
     camera_px = spec.camera_px or int(scorer.meta["native_size"])
     datagen_cfg = dataclasses.replace(datagen_cfg, image_size=camera_px)

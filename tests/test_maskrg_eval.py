@@ -284,3 +284,11 @@ def test_report_of_a_checkpoint_has_every_section_and_figure(maskrg_dataset, tmp
     assert metrics["checkpoint_meta"]["epoch"] == 0
     assert metrics["checkpoint_meta"]["model_config"]["backbone"] == "resnet18_fpn"
     assert not list(out.glob(".*.tmp*"))
+
+
+def test_the_mask_cut_must_be_a_height_in_metres():
+    assert MaskRGEvalConfig().foreground_min_height_m == 0.0005  # on by default, as the scorer
+    assert MaskRGEvalConfig(foreground_min_height_m=0.0).foreground_min_height_m == 0.0
+    for bad in (-0.001, 0.5):  # 0.5: millimetres read as metres
+        with pytest.raises(ValueError, match="foreground_min_height_m .* metres in"):
+            MaskRGEvalConfig(foreground_min_height_m=bad)

@@ -147,3 +147,51 @@ def test_the_scorer_runs_a_checkpoint_on_a_depth_image(tmp_path):
     above = pred.scores > t
     assert 0 < len(kept.scores) == int(above.sum()) < len(pred.scores)
     np.testing.assert_allclose(kept.scores, pred.scores[above], atol=1e-5)
+
+
+def test_masks_are_cut_to_the_pixels_above_the_table():
+    from maskrg.inference import keep_above_table
+
+    depth = np.full((H, W), 0.75, np.float32)  # the table, 0.75 m below the camera
+    depth[5:15, 5:15] = 0.74  # a part 10 mm high
+    depth[5:15, 15:20] = 0.7498  # 0.2 mm: a film, table for the cut
+    depth[0, 0] = np.nan  # a missing return
+    spill = np.zeros((H, W), bool)
+    spill[0:20, 0:20] = True  # the part, the film, the table around it and the missing pixel
+    pred = _pred([spill, np.zeros((H, W), bool)], [0.9, 0.8])
+    cut = keep_above_table(pred, depth, 0.75, 0.0005)
+    expected = np.zeros((H, W), bool)
+    expected[5:15, 5:15] = True
+    np.testing.assert_array_equal(cut.masks[0], expected)
+    assert not cut.masks[1].any() and (cut.scores == pred.scores).all()
+    assert (cut.boxes == pred.boxes).all()
+    # Off, or with a checkpoint that records no table depth: the masks as predicted.
+    for table_m, height_m in ((0.75, 0.0), (0.0, 0.0005)):
+        np.testing.assert_array_equal(
+            keep_above_table(pred, depth, table_m, height_m).masks, pred.masks
+        )
+    # A part that spills onto the table scores as the exact mask once cut.
+    ids = np.where(expected, 1, 0).astype(np.int32)
+    spilt = segmentation_score(pred, ids, 1, 0.5, 0.85)
+    assert spilt.n_true == 0  # IoU 100 / 400
+    assert segmentation_score(cut, ids, 1, 0.5, 0.85).score == pytest.approx(1.0)
+
+
+def test_the_scorer_cuts_its_masks_above_the_table(tmp_path):
+
+    from maskrg.checkpoint import load_checkpoint, save_checkpoint
+    from maskrg.scorer import Scorer
+    from tests.conftest import untrained_maskrg_checkpoint
+
+    path = untrained_maskrg_checkpoint(tmp_path / "m.pt")
+    state = load_checkpoint(path)  # give the checkpoint a table: 0.75 m below the camera
+    state["preprocessing"] = {**state["preprocessing"], "table_depth_m": 0.75}
+    save_checkpoint(path, state)
+    depth = np.full((64, 64), 0.75, np.float32)
+    depth[10:30, 10:30] = 0.70
+    raw = Scorer(path, 0.0, 0.85, precision="fp32", foreground_min_height_m=0.0).predict(depth)
+    cut = Scorer(path, 0.0, 0.85, precision="fp32").predict(depth)  # the default cut
+    above = np.zeros((64, 64), bool)
+    above[10:30, 10:30] = True
+    assert len(raw) > 0 and raw.masks[:, ~above].any()  # the untrained masks spill everywhere
+    np.testing.assert_array_equal(cut.masks, raw.masks & above)
