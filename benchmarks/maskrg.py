@@ -32,9 +32,9 @@ import torch
 from common.machine import machine  # noqa: E402
 from common.torch_runtime import autocast
 from maskrg.checkpoint import load_model
-from maskrg.config import MaskRGConfig, ModelConfig
+from maskrg.config import FOREGROUND_MIN_HEIGHT_M, MaskRGConfig, ModelConfig
 from maskrg.data import Augment, DepthCocoDataset, EpochBatches, Preprocessing, collate
-from maskrg.inference import prepare_for_inference, timed_predict
+from maskrg.inference import prepare_for_inference, timed_predict_depth
 from maskrg.model import build_model, set_score_threshold
 from maskrg.scorer import set_test_proposals
 from pipelines.cache import write_json_atomic
@@ -81,12 +81,18 @@ def time_training(
     return {"s_per_iter": s_per_iter, "images_per_s": batch / s_per_iter, "iters": iters}
 
 
-def time_inference(model, dataset: DepthCocoDataset, precision: str, images: int) -> dict:
+def time_inference(
+    model, dataset: DepthCocoDataset, precision: str, images: int, cut_m: float = 0.0
+) -> dict:
+    """Per image: depth in metres through the model, masks cut at `cut_m` above the table (the
+    scorer's path; 0: not cut)."""
     device = torch.device("cpu")
     prepare_for_inference(model, device)
     times, counts = [], []
+    prep = dataset.preprocessing
     for i in range(images + 1):
-        pred, ms = timed_predict(model, dataset[i % len(dataset)][0], device, precision)
+        depth = dataset.depth_m(i % len(dataset))
+        pred, ms = timed_predict_depth(model, prep, depth, device, precision, cut_m)
         if i:  # the first call is a warm-up
             times.append(ms)
             counts.append(len(pred))
@@ -206,6 +212,13 @@ def main() -> None:
                 rows[f"score>{threshold} proposals {proposals[1]} {precision}"] = time_inference(
                     model, ckpt_set, precision, args.infer_images * 2
                 )
+        # The scorer's settings with its masks cut at the table (maskrg.inference).
+        for precision in args.precisions:
+            rows[f"score>0.8 proposals 300 {precision} cut {FOREGROUND_MIN_HEIGHT_M} m"] = (
+                time_inference(
+                    model, ckpt_set, precision, args.infer_images * 2, FOREGROUND_MIN_HEIGHT_M
+                )
+            )
         report["trained_inference"] = {
             "checkpoint": str(args.checkpoint),
             "model_config": meta["model_config"],
