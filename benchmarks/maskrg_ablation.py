@@ -67,6 +67,10 @@ def row(name: str, eval_dir: Path, runs_root: Path) -> dict:
         "eval_run": str(eval_dir),
         "maskrg": _flat(train_lock["config"]["maskrg"]),
         "training": _training(train_dir),
+        # The mask cut at the table the evaluation applied (0: not cut; reports before it: 0).
+        "foreground_min_height_m": (metrics.get("inference_ms") or {}).get(
+            "foreground_min_height_m", 0.0
+        ),
         "segm_AP": segm["AP"],
         "segm_AP75": segm["AP75"],
         "recall_at_0.85": recall["overall"]["recall"].get("0.85"),

@@ -130,7 +130,7 @@ def measure_ceiling(
     device: torch.device,
     precision: str,
     log: logging.Logger,
-    foreground_min_height_m: float = 0.0,
+    foreground_min_height_m: float,
 ) -> dict[str, Any]:
     """Predict every layout of a layouts dataset folder (masks cut to the pixels above the table,
     as the scorer cuts them), then score it per condition. The model's score threshold must be at

@@ -21,6 +21,13 @@ CONDITIONS = {1: (0.80, 0.85), 2: (0.85, 0.85), 3: (0.85, 0.90)}
 # below 0.5 mm (simulated depth has no noise; a real camera's wants more).
 FOREGROUND_MIN_HEIGHT_M = 0.0005
 
+
+def check_foreground_cut(key: str, height_m: float) -> None:
+    """A mask cut is a height in metres, small against the objects (0: off)."""
+    if not 0.0 <= height_m < 0.05:
+        raise ValueError(f"{key} {height_m}: use metres in [0, 0.05) (0 turns the cut off)")
+
+
 Backbone = Literal["resnet50_fpn", "resnet18_fpn", "mobilenet_v3_fpn"]
 Norm = Literal["batch", "group"]
 Precision = Literal["auto", "bf16", "fp32"]
@@ -226,11 +233,7 @@ class MaskRGEvalConfig:
     def __post_init__(self) -> None:
         if self.max_images < 0 or self.overlays < 0 or self.threads < 0:
             raise ValueError("max_images, overlays and threads must be >= 0")
-        if not 0.0 <= self.foreground_min_height_m < 0.05:
-            raise ValueError(
-                f"foreground_min_height_m {self.foreground_min_height_m}: use metres in [0, 0.05)"
-                " (0 turns the cut off)"
-            )
+        check_foreground_cut("foreground_min_height_m", self.foreground_min_height_m)
         if not self.recall_ious or not all(0.0 < t < 1.0 for t in self.recall_ious):
             raise ValueError(f"recall_ious must be IoUs in (0, 1), got {self.recall_ious}")
         if not 0.0 <= self.score_threshold < 1.0 or not 0.0 <= self.recall_confidence < 1.0:

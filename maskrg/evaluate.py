@@ -51,7 +51,12 @@ from maskrg.eval_coco import (
 )
 from maskrg.eval_figures import draw_overlays, plot_pr_curves, plot_recall_by_type
 from maskrg.eval_report import build_report, fmt_stat
-from maskrg.inference import coco_results, prepare_for_inference, timed_predict_depth
+from maskrg.inference import (
+    applied_cut,
+    coco_results,
+    prepare_for_inference,
+    timed_predict_depth,
+)
 from maskrg.matching import ImageEval, image_evals, image_quality, ranking_iou
 from maskrg.model import set_score_threshold
 from maskrg.recall import iou_key, recall_tables
@@ -85,7 +90,7 @@ def run_inference(
     device: torch.device,
     precision: str,
     log: logging.Logger,
-    foreground_min_height_m: float = 0.0,
+    foreground_min_height_m: float,
 ) -> tuple[list[dict], list[float]]:
     """COCO results of the model on every image, one image at a time (the latency a scorer sees),
     masks cut to the pixels above the table (maskrg.inference.keep_above_table), and each
@@ -226,7 +231,13 @@ def evaluate_checkpoint(
         device,
         precision,
     )
-    cut_m = cfg.foreground_min_height_m
+    cut_m = applied_cut(preprocessing, cfg.foreground_min_height_m)
+    if cut_m != cfg.foreground_min_height_m:
+        log.warning(
+            "%s records no table depth: its masks are not cut (maskrg_eval.foreground_min_height_m"
+            " is ignored)",
+            checkpoint,
+        )
     results, times = run_inference(model, dataset, device, precision, log, cut_m)
     ceiling = None
     if layouts_dir is not None:

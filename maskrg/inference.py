@@ -101,6 +101,11 @@ def keep_above_table(
     return Prediction(pred.scores, pred.boxes, pred.masks & above[None])
 
 
+def applied_cut(preprocessing: Preprocessing, min_height_m: float) -> float:
+    """The cut a checkpoint's masks actually get: none without a recorded table depth."""
+    return min_height_m if preprocessing.table_depth_m > 0 else 0.0
+
+
 def timed_predict_depth(
     model: torch.nn.Module,
     preprocessing: Preprocessing,

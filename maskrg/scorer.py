@@ -21,7 +21,12 @@ import torch
 from common.torch_runtime import resolve_device, resolve_precision
 from maskrg.checkpoint import load_model
 from maskrg.config import FOREGROUND_MIN_HEIGHT_M
-from maskrg.inference import Prediction, prepare_for_inference, timed_predict_depth
+from maskrg.inference import (
+    Prediction,
+    applied_cut,
+    prepare_for_inference,
+    timed_predict_depth,
+)
 from maskrg.model import set_score_threshold
 
 FALSE_NEGATIVE_PENALTY = 0.02  # Eq. 1
@@ -163,7 +168,8 @@ class Scorer:
             set_test_proposals(self.model, *proposals)
         self.confidence_threshold = confidence_threshold
         self.iou_threshold = iou_threshold
-        self.foreground_min_height_m = foreground_min_height_m
+        # The cut applied: none for a checkpoint that records no table depth.
+        self.foreground_min_height_m = applied_cut(self.preprocessing, foreground_min_height_m)
         self.last_ms = 0.0
 
     def predict(self, depth_m: np.ndarray) -> Prediction:

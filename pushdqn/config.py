@@ -14,6 +14,7 @@ from common.config_fields import documented
 from maskrg.config import (  # the paper's conditions and the mask cut (the scorer owns them)
     CONDITIONS,
     FOREGROUND_MIN_HEIGHT_M,
+    check_foreground_cut,
 )
 
 
@@ -86,6 +87,7 @@ class PushDQNConfig:
     def __post_init__(self) -> None:
         if self.condition not in CONDITIONS:
             raise ValueError(f"condition must be one of {sorted(CONDITIONS)}, got {self.condition}")
+        check_foreground_cut("scorer_foreground_min_height_m", self.scorer_foreground_min_height_m)
         if self.iterations < 1 or self.max_pushes < 1 or self.replay_batch < 1:
             raise ValueError("iterations, max_pushes and replay_batch must be >= 1")
         if not 1 <= self.min_objects <= self.max_objects:

@@ -95,6 +95,7 @@ def measure_cell_ceilings(
     import_triton_before_gl()  # the layouts render; the scorer runs torch
     from maskrg.ceiling import measure_ceiling
     from maskrg.scorer import Scorer
+    from pushdqn.scoring import check_scorer_camera
 
     cfg: PushDQNEvalConfig = config.pushdqn_eval
     by_task = conditions_by_task(cfg)
@@ -108,6 +109,7 @@ def measure_cell_ceilings(
         proposals=proposals,
         foreground_min_height_m=cfg.scorer_foreground_min_height_m,
     )
+    check_scorer_camera(scorer, config.datagen.camera_height_m)
     camera_px = config.pushdqn.camera_px or int(scorer.meta["native_size"])
     ceilings: dict[str, dict] = {}
     for task, conditions in by_task.items():

@@ -11,7 +11,7 @@ import re
 from dataclasses import dataclass
 
 from common.config_fields import documented
-from pushdqn.config import CONDITIONS, FOREGROUND_MIN_HEIGHT_M
+from pushdqn.config import CONDITIONS, FOREGROUND_MIN_HEIGHT_M, check_foreground_cut
 
 CELL_PATTERN = re.compile(r"^task(\d+):(\d+)$")
 
@@ -60,7 +60,7 @@ class PushDQNEvalConfig:
     scorer_foreground_min_height_m: float = documented(
         FOREGROUND_MIN_HEIGHT_M,
         "the scorer cuts its masks to the pixels more than this above the table (0: not cut; "
-        "the training environment's setting by default)",
+        "the same default as pushdqn.scorer_foreground_min_height_m, set apart)",
     )
     recordings: int = documented(
         1, "rerun recordings per policy: its first N episodes of strip_cell"
@@ -85,6 +85,7 @@ class PushDQNEvalConfig:
     def __post_init__(self) -> None:
         if not self.policies:
             raise ValueError("policies must name at least one policy, e.g. ['heuristic']")
+        check_foreground_cut("scorer_foreground_min_height_m", self.scorer_foreground_min_height_m)
         if not self.cells:
             raise ValueError("cells must name at least one 'taskT:C' cell, e.g. ['task1:2']")
         for cell in self.cells:

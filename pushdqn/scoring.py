@@ -14,6 +14,7 @@ from typing import Any
 
 from maskrg.config import FOREGROUND_MIN_HEIGHT_M
 from pushdqn.env import EnvConfig, PushEnv
+from pushdqn.errors import PushDQNError
 
 
 @dataclass(frozen=True)
@@ -52,9 +53,22 @@ def make_scored_env(assets: list[Any], datagen_cfg: Any, spec: ScoredEnvSpec) ->
         proposals=proposals,
         foreground_min_height_m=spec.scorer_foreground_min_height_m,
     )
+    check_scorer_camera(scorer, datagen_cfg.camera_height_m)
     camera_px = spec.camera_px or int(scorer.meta["native_size"])
     datagen_cfg = dataclasses.replace(datagen_cfg, image_size=camera_px)
     return PushEnv(assets, datagen_cfg, scorer, env_config(spec))
+
+
+def check_scorer_camera(scorer: Any, camera_height_m: float) -> None:
+    """A scorer that cuts its masks at its training camera's table needs that camera height."""
+    table_m = scorer.preprocessing.table_depth_m
+    if scorer.foreground_min_height_m > 0 and abs(table_m - camera_height_m) > 1e-4:
+        raise PushDQNError(
+            f"the scorer cuts its masks at a table {table_m} m below its camera (the camera it "
+            f"was trained with), but this camera is {camera_height_m} m above the table: set "
+            f"datagen.camera_height_m={table_m}, or turn the cut off with "
+            "pushdqn.scorer_foreground_min_height_m=0 (pushdqn_eval.* for the benchmark)"
+        )
 
 
 def env_config(spec: ScoredEnvSpec) -> EnvConfig:

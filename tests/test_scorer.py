@@ -195,3 +195,27 @@ def test_the_scorer_cuts_its_masks_above_the_table(tmp_path):
     above[10:30, 10:30] = True
     assert len(raw) > 0 and raw.masks[:, ~above].any()  # the untrained masks spill everywhere
     np.testing.assert_array_equal(cut.masks, raw.masks & above)
+
+
+def test_the_cut_needs_a_table_and_the_scorers_camera():
+    from types import SimpleNamespace
+
+    from maskrg.data import Preprocessing
+    from maskrg.inference import applied_cut
+    from pushdqn.config import PushDQNConfig
+    from pushdqn.errors import PushDQNError
+    from pushdqn.eval_config import PushDQNEvalConfig
+    from pushdqn.scoring import check_scorer_camera
+
+    assert applied_cut(Preprocessing(0.45, 0.8, table_depth_m=0.75), 0.0005) == 0.0005
+    assert applied_cut(Preprocessing(0.45, 0.8), 0.0005) == 0.0  # no table recorded: no cut
+    for make in (PushDQNConfig, PushDQNEvalConfig):
+        with pytest.raises(ValueError, match="scorer_foreground_min_height_m 0.5: use metres"):
+            make(scorer_foreground_min_height_m=0.5)  # millimetres read as metres
+    scorer = SimpleNamespace(
+        preprocessing=SimpleNamespace(table_depth_m=0.75), foreground_min_height_m=0.0005
+    )
+    check_scorer_camera(scorer, 0.75)
+    with pytest.raises(PushDQNError, match="datagen.camera_height_m=0.75"):
+        check_scorer_camera(scorer, 0.80)  # a cut 5 cm off would remove every thin part
+    check_scorer_camera(SimpleNamespace(**{**vars(scorer), "foreground_min_height_m": 0.0}), 0.8)
