@@ -42,11 +42,28 @@ class Prediction:
 
 
 def prepare_for_inference(model: torch.nn.Module, device: torch.device) -> torch.nn.Module:
-    """Eval mode on `device`; channels_last on CPU (the fastest layout for bf16 convolutions)."""
+    """Eval mode on `device`; channels_last on CPU (the fastest layout for bf16 convolutions);
+    the ROI heads pool from float32 copies of the feature maps made once (below)."""
     model.eval().to(device)
     if device.type == "cpu":
         model.to(memory_format=torch.channels_last)
+    if not getattr(model, "_pools_float32_features", False):
+        model.roi_heads.register_forward_pre_hook(_float32_contiguous_features)
+        model._pools_float32_features = True
     return model
+
+
+def _float32_contiguous_features(module: torch.nn.Module, args: tuple) -> tuple:
+    # RoIAlign runs in float32 on contiguous maps whatever autocast and the layout say, so each
+    # of its calls (box head, then mask head) copied the bf16 channels_last maps twice, a fifth
+    # of a CPU scene's time. One conversion here gives both calls the same values, so the
+    # predictions are bit-identical.
+    features, *rest = args
+    converted = type(features)(
+        (name, f.to(torch.float32, memory_format=torch.contiguous_format))
+        for name, f in features.items()
+    )
+    return (converted, *rest)
 
 
 @torch.inference_mode()

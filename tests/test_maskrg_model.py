@@ -2,13 +2,16 @@
 
 from __future__ import annotations
 
+import copy
 from dataclasses import replace
 
 import pytest
 import torch
+from torchvision.ops import poolers, roi_align
 
 from common.torch_runtime import autocast, resolve_precision
 from maskrg.config import ModelConfig
+from maskrg.inference import prepare_for_inference
 from maskrg.model import build_backbone, build_model, set_score_threshold
 
 SMALL = ModelConfig(
@@ -65,6 +68,34 @@ def test_eval_mode_returns_detections_in_the_input_frame_and_respects_the_thresh
         (strict,) = model([image])
     assert (strict["scores"] > t).all()
     assert 0 < len(strict["scores"]) == int((out["scores"] > t).sum()) < n
+
+
+def test_inference_pools_from_float32_maps_and_predicts_bit_identically(monkeypatch):
+    """prepare_for_inference converts the feature maps once for both ROI heads; under bf16 on
+    channels_last, every RoIAlign call then reads float32 contiguous maps, and the detections
+    are exactly those of the same model without the conversion."""
+    torch.manual_seed(0)
+    cfg = replace(SMALL, backbone="resnet18_fpn", score_threshold=0.0, mask_head_layers=2)
+    plain = build_model(cfg, 96).eval().to(memory_format=torch.channels_last)
+    prepared = prepare_for_inference(copy.deepcopy(plain), torch.device("cpu"))
+    prepare_for_inference(prepared, torch.device("cpu"))  # a second call adds nothing
+    image = torch.randn(3, 96, 96)
+    seen: list[tuple[torch.dtype, bool]] = []
+
+    def spy(features, *args, **kwargs):
+        seen.append((features.dtype, features.is_contiguous()))
+        return roi_align(features, *args, **kwargs)
+
+    monkeypatch.setattr(poolers, "roi_align", spy)
+    with torch.no_grad(), autocast(torch.device("cpu"), "bf16"):
+        (expected,) = plain([image])
+        seen.clear()
+        (out,) = prepared([image])
+    assert len(out["scores"]) > 0
+    assert seen and set(seen) == {(torch.float32, True)}
+    assert len(prepared.roi_heads._forward_pre_hooks) == 1
+    for key in ("scores", "boxes", "masks", "labels"):
+        assert torch.equal(out[key], expected[key]), key
 
 
 def test_config_rejects_bad_values():
