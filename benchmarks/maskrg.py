@@ -27,6 +27,7 @@ import statistics
 import time
 from dataclasses import replace
 
+import numpy as np
 import torch
 
 from common.machine import machine  # noqa: E402
@@ -34,7 +35,11 @@ from common.torch_runtime import autocast
 from maskrg.checkpoint import load_model
 from maskrg.config import FOREGROUND_MIN_HEIGHT_M, MaskRGConfig, ModelConfig
 from maskrg.data import Augment, DepthCocoDataset, EpochBatches, Preprocessing, collate
-from maskrg.inference import prepare_for_inference, timed_predict_depth
+from maskrg.inference import (
+    pool_from_float32_features,
+    prepare_for_inference,
+    timed_predict_depth,
+)
 from maskrg.model import build_model, set_score_threshold
 from maskrg.scorer import set_test_proposals
 from pipelines.cache import write_json_atomic
@@ -102,6 +107,36 @@ def time_inference(
         "ms_max": max(times),
         "detections_mean": statistics.mean(counts),
         "images": images,
+    }
+
+
+def time_conversion(model, dataset: DepthCocoDataset, precision: str, images: int) -> dict:
+    """ms per image at the scorer's settings with the feature maps converted once before the ROI
+    heads and without, alternating per image; whether the detections are identical."""
+    device = torch.device("cpu")
+    prepare_for_inference(model, device)
+    times: dict[bool, list[float]] = {True: [], False: []}
+    identical = True
+    for i in range(images + 1):
+        depth = dataset.depth_m(i % len(dataset))
+        preds = {}
+        for once in (True, False) if i % 2 else (False, True):
+            pool_from_float32_features(model, once)
+            preds[once], ms = timed_predict_depth(
+                model, dataset.preprocessing, depth, device, precision, FOREGROUND_MIN_HEIGHT_M
+            )
+            if i:  # the first image is a warm-up
+                times[once].append(ms)
+        identical &= bool(np.array_equal(preds[True].masks, preds[False].masks))
+    pool_from_float32_features(model, True)
+    return {
+        "once_ms_median": statistics.median(times[True]),
+        "per_call_ms_median": statistics.median(times[False]),
+        "once_ms_mean": statistics.mean(times[True]),
+        "per_call_ms_mean": statistics.mean(times[False]),
+        "identical_masks": identical,
+        "images": images,
+        "precision": precision,
     }
 
 
@@ -219,6 +254,13 @@ def main() -> None:
                     model, ckpt_set, precision, args.infer_images * 2, FOREGROUND_MIN_HEIGHT_M
                 )
             )
+        # The same settings with RoIAlign converting the maps itself, interleaved image by image
+        # with the one conversion of prepare_for_inference (drift on a shared machine cancels).
+        set_score_threshold(model, 0.8)
+        set_test_proposals(model, 300, 300)
+        rows["scorer settings, maps converted once vs per RoIAlign call"] = time_conversion(
+            model, ckpt_set, args.precisions[-1], args.infer_images * 2
+        )
         report["trained_inference"] = {
             "checkpoint": str(args.checkpoint),
             "model_config": meta["model_config"],

@@ -47,10 +47,20 @@ def prepare_for_inference(model: torch.nn.Module, device: torch.device) -> torch
     model.eval().to(device)
     if device.type == "cpu":
         model.to(memory_format=torch.channels_last)
-    if not getattr(model, "_pools_float32_features", False):
-        model.roi_heads.register_forward_pre_hook(_float32_contiguous_features)
-        model._pools_float32_features = True
+    pool_from_float32_features(model, True)
     return model
+
+
+def pool_from_float32_features(model: torch.nn.Module, enabled: bool) -> None:
+    """Convert the feature maps to float32 contiguous once before the ROI heads (`enabled`), or
+    let each RoIAlign call convert them itself (torchvision's way; the benchmark compares)."""
+    handle = getattr(model, "_float32_features_hook", None)
+    if enabled and handle is None:
+        hook = model.roi_heads.register_forward_pre_hook(_float32_contiguous_features)
+        model._float32_features_hook = hook
+    elif not enabled and handle is not None:
+        handle.remove()
+        model._float32_features_hook = None
 
 
 def _float32_contiguous_features(module: torch.nn.Module, args: tuple) -> tuple:

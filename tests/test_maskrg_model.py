@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import copy
 from dataclasses import replace
 
 import pytest
@@ -11,7 +10,7 @@ from torchvision.ops import poolers, roi_align
 
 from common.torch_runtime import autocast, resolve_precision
 from maskrg.config import ModelConfig
-from maskrg.inference import prepare_for_inference
+from maskrg.inference import pool_from_float32_features, prepare_for_inference
 from maskrg.model import build_backbone, build_model, set_score_threshold
 
 SMALL = ModelConfig(
@@ -76,9 +75,9 @@ def test_inference_pools_from_float32_maps_and_predicts_bit_identically(monkeypa
     are exactly those of the same model without the conversion."""
     torch.manual_seed(0)
     cfg = replace(SMALL, backbone="resnet18_fpn", score_threshold=0.0, mask_head_layers=2)
-    plain = build_model(cfg, 96).eval().to(memory_format=torch.channels_last)
-    prepared = prepare_for_inference(copy.deepcopy(plain), torch.device("cpu"))
-    prepare_for_inference(prepared, torch.device("cpu"))  # a second call adds nothing
+    model = prepare_for_inference(build_model(cfg, 96), torch.device("cpu"))
+    prepare_for_inference(model, torch.device("cpu"))  # a second call adds nothing
+    assert len(model.roi_heads._forward_pre_hooks) == 1
     image = torch.randn(3, 96, 96)
     seen: list[tuple[torch.dtype, bool]] = []
 
@@ -86,14 +85,19 @@ def test_inference_pools_from_float32_maps_and_predicts_bit_identically(monkeypa
         seen.append((features.dtype, features.is_contiguous()))
         return roi_align(features, *args, **kwargs)
 
-    monkeypatch.setattr(poolers, "roi_align", spy)
-    with torch.no_grad(), autocast(torch.device("cpu"), "bf16"):
-        (expected,) = plain([image])
+    def run(converted_once: bool) -> dict:
+        pool_from_float32_features(model, converted_once)
         seen.clear()
-        (out,) = prepared([image])
-    assert len(out["scores"]) > 0
+        with torch.no_grad(), autocast(torch.device("cpu"), "bf16"):
+            (out,) = model([image])
+        return out
+
+    monkeypatch.setattr(poolers, "roi_align", spy)
+    expected = run(converted_once=False)
+    assert seen and set(seen) == {(torch.bfloat16, False)}  # channels_last bf16 maps
+    out = run(converted_once=True)
     assert seen and set(seen) == {(torch.float32, True)}
-    assert len(prepared.roi_heads._forward_pre_hooks) == 1
+    assert len(out["scores"]) > 0
     for key in ("scores", "boxes", "masks", "labels"):
         assert torch.equal(out[key], expected[key]), key
 
