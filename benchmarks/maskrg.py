@@ -41,6 +41,7 @@ from maskrg.inference import (
     timed_predict_depth,
 )
 from maskrg.model import build_model, set_score_threshold
+from maskrg.roi_pool import ThreadedRoIAlign
 from maskrg.scorer import set_test_proposals
 from pipelines.cache import write_json_atomic
 
@@ -110,33 +111,49 @@ def time_inference(
     }
 
 
-def time_conversion(model, dataset: DepthCocoDataset, precision: str, images: int) -> dict:
-    """ms per image at the scorer's settings with the feature maps converted once before the ROI
-    heads and without, alternating per image; whether the detections are identical."""
+# The ROI pooling of the scorer's path, step by step: torchvision's (RoIAlign converting the
+# maps itself, one thread), the maps converted once, and that with the boxes split over threads.
+POOLING_VARIANTS = {
+    "torchvision": (False, False),
+    "converted once": (True, False),
+    "today": (True, True),
+}
+
+
+def time_pooling(model, dataset: DepthCocoDataset, precision: str, images: int) -> dict:
+    """ms per image at the scorer's settings for each POOLING_VARIANTS entry, rotating their
+    order image by image (drift on a shared machine cancels); whether the masks are identical."""
     device = torch.device("cpu")
     prepare_for_inference(model, device)
-    times: dict[bool, list[float]] = {True: [], False: []}
+    names = list(POOLING_VARIANTS)
+    times: dict[str, list[float]] = {name: [] for name in names}
     identical = True
-    for i in range(images + 1):
-        depth = dataset.depth_m(i % len(dataset))
-        preds = {}
-        for once in (True, False) if i % 2 else (False, True):
-            pool_from_float32_features(model, once)
-            preds[once], ms = timed_predict_depth(
-                model, dataset.preprocessing, depth, device, precision, FOREGROUND_MIN_HEIGHT_M
-            )
-            if i:  # the first image is a warm-up
-                times[once].append(ms)
-        identical &= bool(np.array_equal(preds[True].masks, preds[False].masks))
-    pool_from_float32_features(model, True)
+    threaded_min = ThreadedRoIAlign.min_boxes_per_thread
+    try:
+        for i in range(images + 1):
+            depth = dataset.depth_m(i % len(dataset))
+            masks = {}
+            for name in names[i % 3 :] + names[: i % 3]:
+                converted, threaded = POOLING_VARIANTS[name]
+                pool_from_float32_features(model, converted)
+                ThreadedRoIAlign.min_boxes_per_thread = threaded_min if threaded else 10**9
+                pred, ms = timed_predict_depth(
+                    model, dataset.preprocessing, depth, device, precision, FOREGROUND_MIN_HEIGHT_M
+                )
+                masks[name] = pred.masks
+                if i:  # the first image is a warm-up
+                    times[name].append(ms)
+            identical &= all(np.array_equal(masks[names[0]], m) for m in masks.values())
+    finally:
+        ThreadedRoIAlign.min_boxes_per_thread = threaded_min
+        pool_from_float32_features(model, True)
     return {
-        "once_ms_median": statistics.median(times[True]),
-        "per_call_ms_median": statistics.median(times[False]),
-        "once_ms_mean": statistics.mean(times[True]),
-        "per_call_ms_mean": statistics.mean(times[False]),
+        "ms_median": {name: statistics.median(t) for name, t in times.items()},
+        "ms_mean": {name: statistics.mean(t) for name, t in times.items()},
         "identical_masks": identical,
         "images": images,
         "precision": precision,
+        "torch_threads": torch.get_num_threads(),
     }
 
 
@@ -254,11 +271,9 @@ def main() -> None:
                     model, ckpt_set, precision, args.infer_images * 2, FOREGROUND_MIN_HEIGHT_M
                 )
             )
-        # The same settings with RoIAlign converting the maps itself, interleaved image by image
-        # with the one conversion of prepare_for_inference (drift on a shared machine cancels).
         set_score_threshold(model, 0.8)
         set_test_proposals(model, 300, 300)
-        rows["scorer settings, maps converted once vs per RoIAlign call"] = time_conversion(
+        rows["scorer settings, ROI pooling step by step"] = time_pooling(
             model, ckpt_set, args.precisions[-1], args.infer_images * 2
         )
         report["trained_inference"] = {

@@ -18,9 +18,9 @@ from torchvision.models.detection.anchor_utils import AnchorGenerator
 from torchvision.models.detection.backbone_utils import mobilenet_backbone, resnet_fpn_backbone
 from torchvision.models.detection.mask_rcnn import MaskRCNNHeads, MaskRCNNPredictor
 from torchvision.models.detection.transform import GeneralizedRCNNTransform
-from torchvision.ops import MultiScaleRoIAlign
 
 from maskrg.config import ModelConfig
+from maskrg.roi_pool import ThreadedRoIAlign
 
 FEATURE_MAPS = ("0", "1", "2", "3")  # pooled by the ROI heads; "pool" only feeds the RPN
 N_LEVELS = 5
@@ -131,8 +131,8 @@ def build_model(cfg: ModelConfig, native_size: int) -> MaskRCNN:
         rpn_pre_nms_top_n_test=cfg.rpn_pre_nms_top_n_test,
         rpn_post_nms_top_n_test=cfg.rpn_post_nms_top_n_test,
         rpn_batch_size_per_image=cfg.rpn_batch_size_per_image,
-        box_roi_pool=MultiScaleRoIAlign(list(FEATURE_MAPS), output_size=7, sampling_ratio=2),
-        mask_roi_pool=MultiScaleRoIAlign(
+        box_roi_pool=ThreadedRoIAlign(list(FEATURE_MAPS), output_size=7, sampling_ratio=2),
+        mask_roi_pool=ThreadedRoIAlign(
             list(FEATURE_MAPS),
             output_size=cfg.mask_roi_size,
             sampling_ratio=mask_sampling_ratio(cfg.mask_roi_size),

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import threading
 from dataclasses import replace
 
 import pytest
@@ -12,6 +13,7 @@ from common.torch_runtime import autocast, resolve_precision
 from maskrg.config import ModelConfig
 from maskrg.inference import pool_from_float32_features, prepare_for_inference
 from maskrg.model import build_backbone, build_model, set_score_threshold
+from maskrg.roi_pool import ThreadedRoIAlign
 
 SMALL = ModelConfig(
     rpn_pre_nms_top_n_test=50,
@@ -97,6 +99,57 @@ def test_inference_pools_from_float32_maps_and_predicts_bit_identically(monkeypa
     assert seen and set(seen) == {(torch.bfloat16, False)}  # channels_last bf16 maps
     out = run(converted_once=True)
     assert seen and set(seen) == {(torch.float32, True)}
+    assert len(out["scores"]) > 0
+    for key in ("scores", "boxes", "masks", "labels"):
+        assert torch.equal(out[key], expected[key]), key
+
+
+def test_inference_pools_boxes_on_every_thread_with_the_same_result(monkeypatch):
+    """ThreadedRoIAlign splits the boxes over the intra-op threads at inference; the detections
+    are exactly those of pooling them in one call, and training keeps torchvision's path."""
+    torch.manual_seed(0)
+    cfg = replace(SMALL, backbone="resnet18_fpn", score_threshold=0.0, mask_head_layers=2)
+    model = prepare_for_inference(build_model(cfg, 96), torch.device("cpu"))
+    image = torch.randn(3, 96, 96)
+    pooled_on: list[int] = []
+
+    def spy(*args, **kwargs):
+        pooled_on.append(threading.get_ident())
+        return roi_align(*args, **kwargs)
+
+    def run() -> dict:
+        pooled_on.clear()
+        with torch.no_grad(), autocast(torch.device("cpu"), "bf16"):
+            (out,) = model([image])
+        return out
+
+    monkeypatch.setattr(poolers, "roi_align", spy)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        run()  # the first call sets the level scales, in one thread
+        monkeypatch.setattr(ThreadedRoIAlign, "min_boxes_per_thread", 10**9)
+        expected = run()
+        assert set(pooled_on) == {threading.get_ident()}
+        monkeypatch.setattr(ThreadedRoIAlign, "min_boxes_per_thread", 16)
+        out = run()
+        # The box head's 50 proposals on two pool threads (the mask head's few may stay here).
+        assert len(set(pooled_on) - {threading.get_ident()}) == 2
+        model.train()
+        with autocast(torch.device("cpu"), "bf16"):
+            model(
+                [image],
+                [
+                    {
+                        "boxes": torch.tensor([[10.0, 10.0, 40.0, 40.0]]),
+                        "labels": torch.tensor([1]),
+                        "masks": torch.zeros(1, 96, 96, dtype=torch.uint8),
+                    }
+                ],
+            )
+    finally:
+        torch.set_num_threads(threads)
+    assert set(pooled_on[-4:]) == {threading.get_ident()}  # training: one call per level
     assert len(out["scores"]) > 0
     for key in ("scores", "boxes", "masks", "labels"):
         assert torch.equal(out[key], expected[key]), key
