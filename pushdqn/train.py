@@ -77,12 +77,17 @@ class Learner:
 
     @torch.no_grad()
     def q_map(
-        self, colour: np.ndarray, height: np.ndarray, net: PushQNet | None = None
+        self,
+        colour: np.ndarray,
+        height: np.ndarray,
+        net: PushQNet | None = None,
+        directions: list[int] | None = None,
     ) -> torch.Tensor:
+        """Q of every push (16 x H x W), or of the given directions only."""
         (net or self.net).eval()
         with autocast(self.device, self.precision):
-            q = (net or self.net)(*_tensors(colour, height, self.device))[0]
-        return q.float()
+            q = (net or self.net)(*_tensors(colour, height, self.device), directions=directions)
+        return q[0].float()
 
     @torch.no_grad()
     def label(self, t: Transition, store: StateStore) -> float:
@@ -92,9 +97,11 @@ class Learner:
         colour, height = store.load(t.next_state)
         q = self.q_map(colour, height)
         best = greedy_push(q)
-        if self.target is not None:  # double DQN: the target network evaluates the online choice
-            q = self.q_map(colour, height, self.target)
         next_q = float(q[best.direction, best.row, best.col])
+        if self.target is not None:  # double DQN: the target network evaluates the online choice
+            # in its direction only (a sixteenth of a full map).
+            q = self.q_map(colour, height, self.target, directions=[best.direction])
+            next_q = float(q[0, best.row, best.col])
         return q_target(t.reward, next_q, False, self.cfg.gamma)
 
     def update(

@@ -94,6 +94,35 @@ def test_a_finished_run_asked_for_more_continues_as_one_long_run(env, tmp_path):
     assert "pipelines run train-pushdqn --force --set pushdqn.iterations=5" in str(e.value)
 
 
+def test_a_non_terminal_label_bootstraps_from_the_online_choice(tmp_path):
+    """Eq. 3: r + gamma Q(s', a*), a* the argmax of the online network's map of s'; with a target
+    network, Q(s', a*) is the target's value at that push (double DQN)."""
+    torch.manual_seed(0)
+    store = StateStore(tmp_path)
+    rng = np.random.default_rng(1)
+    replay = PrioritizedReplay(store, 10)
+    colour = rng.integers(0, 255, (64, 64, 3), dtype=np.uint8)
+    height = rng.uniform(0, 0.05, (64, 64)).astype(np.float32)
+    s0 = replay.add_state(colour, height)
+    s1 = replay.add_state(colour[::-1].copy(), height[::-1].copy())
+    t = Transition(s0, (0, 1, 1), 0.25, s1, False)
+    online, target = PushQNet("light").eval(), PushQNet("light").eval()
+    next_colour, next_height = store.load(s1)  # as stored: heights are quantised on disk
+    with torch.no_grad():
+        args = (torch.from_numpy(next_colour)[None], torch.from_numpy(next_height)[None])
+        q_online, q_target_net = online(*args)[0], target(*args)[0]
+    k, r, c = np.unravel_index(int(torch.argmax(q_online)), tuple(q_online.shape))
+    assert float(q_target_net[k, r, c]) != pytest.approx(float(q_online[k, r, c]), abs=1e-4)
+
+    def label(target_net: PushQNet | None) -> float:
+        opt = torch.optim.SGD(online.parameters(), lr=0.0)
+        return Learner(online, target_net, opt, CFG, torch.device("cpu"), "fp32").label(t, store)
+
+    gamma = CFG.gamma
+    assert label(None) == pytest.approx(0.25 + gamma * float(q_online.max()), rel=1e-5)
+    assert label(target) == pytest.approx(0.25 + gamma * float(q_target_net[k, r, c]), rel=1e-4)
+
+
 def test_updates_on_a_fixed_batch_move_q_to_the_labels(tmp_path):
     torch.manual_seed(0)
     store = StateStore(tmp_path)
