@@ -67,6 +67,11 @@ class PushDQNConfig:
     precision: Literal["auto", "bf16", "fp32"] = documented(
         "auto", "autocast precision of the Q-network"
     )
+    channels_last: bool = documented(
+        True,
+        "the Q-network in channels_last layout on the CPU (its 16-direction maps about a third "
+        "faster in bf16; the benchmark acts with the layout a network trained with)",
+    )
     scorer_proposals: int = documented(
         300, "RPN proposals the scorer keeps (fewer: faster, see README)"
     )

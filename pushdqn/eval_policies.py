@@ -89,15 +89,17 @@ class QPolicy:
     def __init__(self, checkpoint: Path, device: str = "auto", name: str = "dqn") -> None:
         from common.torch_runtime import resolve_device, resolve_precision
         from pushdqn.checkpoint import load_checkpoint
-        from pushdqn.policy import PushQNet
+        from pushdqn.policy import PushQNet, memory_format
 
         self.name = name
         self.device = resolve_device(device)
         state = load_checkpoint(checkpoint, map_location=self.device)
-        # The precision it acted with in training (bf16 and fp32 can pick different argmaxes).
-        trained = state.get("config", {}).get("precision", "auto")
-        self.precision = resolve_precision(trained, self.device)
-        self.net = PushQNet(state["trunk"]).to(self.device)
+        # The precision and layout it acted with in training (each can change bf16's rounding
+        # and so an argmax); a network from before the layout setting trained contiguous.
+        config = state.get("config", {})
+        self.precision = resolve_precision(config.get("precision", "auto"), self.device)
+        layout = memory_format(config.get("channels_last", False), self.device)
+        self.net = PushQNet(state["trunk"]).to(self.device, memory_format=layout)
         self.net.load_state_dict(state["net"])
         self.net.eval()
         self.trained_iterations = int(state.get("iteration", 0))

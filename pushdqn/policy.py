@@ -29,6 +29,15 @@ HEIGHT_SCALE_M = 0.1  # depth heightmaps are divided by this (heaps are a few cm
 COLOUR_MEAN = 0.5
 
 
+def memory_format(channels_last: bool, device: torch.device) -> torch.memory_format:
+    """The Q-network's layout: channels_last on the CPU when asked, where oneDNN runs the light
+    trunk's bf16 convolutions about a third faster; bf16 rounds differently in each layout, so
+    a network acts in the layout it trained in."""
+    if channels_last and device.type == "cpu":
+        return torch.channels_last
+    return torch.contiguous_format
+
+
 def padded_side(side: int) -> int:
     """The smallest multiple of 32 that holds the side's diagonal."""
     return int(math.ceil(side * math.sqrt(2) / 32.0) * 32)

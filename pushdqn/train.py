@@ -35,7 +35,7 @@ from pushdqn.checkpoint import load_checkpoint, save_checkpoint
 from pushdqn.config import PushDQNConfig
 from pushdqn.env import PushEnv
 from pushdqn.errors import PushDQNError
-from pushdqn.policy import PushQNet
+from pushdqn.policy import PushQNet, memory_format
 from pushdqn.replay import PrioritizedReplay, StateStore, Transition
 from pushdqn.reward import q_target
 
@@ -160,7 +160,7 @@ def train(
     precision = resolve_precision(cfg.precision, device)
     set_threads(cfg.threads)
     torch.manual_seed(seed)
-    net = PushQNet(cfg.trunk).to(device)
+    net = PushQNet(cfg.trunk).to(device, memory_format=memory_format(cfg.channels_last, device))
     target = copy.deepcopy(net) if cfg.target_network else None
     learner = Learner(net, target, make_optimizer(net, cfg), cfg, device, precision)
     store = StateStore(run_dir / "replay" / "states")

@@ -59,6 +59,25 @@ def test_a_trained_network_acts_from_its_checkpoint(tmp_path):
     assert policy.act(obs, np.random.default_rng(1)) == greedy_push(q[0].float())
 
 
+@pytest.mark.parametrize("trained_channels_last", [True, False, None])
+def test_a_network_acts_in_the_layout_it_trained_in(tmp_path, trained_channels_last):
+    """bf16 rounds differently per memory layout, so the benchmark acts in the training's; a
+    checkpoint from before the setting (None) trained contiguous."""
+    from pushdqn.eval_policies import QPolicy
+
+    state = _state()
+    if trained_channels_last is not None:
+        state["config"]["channels_last"] = trained_channels_last
+    save_checkpoint(tmp_path / "last.pt", state)
+    net = QPolicy(tmp_path / "last.pt", device="cpu").net
+    convs = [p for p in net.parameters() if p.dim() == 4 and p.shape[1] > 1 and p.shape[-1] > 1]
+    assert convs
+    layout = torch.channels_last if trained_channels_last else torch.contiguous_format
+    assert all(p.is_contiguous(memory_format=layout) for p in convs)
+    if trained_channels_last:  # really transposed, not a shape that is both at once
+        assert not any(p.is_contiguous() for p in convs)
+
+
 def test_a_missing_checkpoint_says_how_to_make_one(tmp_path):
     with pytest.raises(CheckpointError, match="no Q-network checkpoint .*train-pushdqn"):
         load_checkpoint(tmp_path / "none.pt")
