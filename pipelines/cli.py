@@ -255,7 +255,9 @@ def _cmd_eval_pushdqn(args: argparse.Namespace) -> int:
     out = Path(args.out or f"data/eval/pushdqn_{names}")
     out.mkdir(parents=True, exist_ok=True)
     log = logging.getLogger("eval-pushdqn")
-    # The heaps' `objects` runs, built through the graph as `pipelines run` would build them.
+    # The scorer is the checkpoint given, so the graph plans no train-maskrg run (nor its
+    # dataset); the heaps' `objects` runs are built as `pipelines run` would build them.
+    config = runner.replace_section(config, "pushdqn", scorer_checkpoint=str(args.checkpoint))
     upstream = {
         name: runner.run_stage(STAGES, with_set, stage)[-1].run_dir
         for name, (stage, with_set) in STAGES["eval-pushdqn"].config_upstream(config).items()

@@ -383,6 +383,8 @@ def test_the_cli_evaluates_a_policy_with_a_real_scorer_and_resumes(heaps_dir, tm
         *("--set", "pushdqn_eval.workers=1", "--set", "pushdqn_eval.strip_pushes=[0, 2]"),
     ]
     assert cli.main(argv) == 0
+    # The given scorer is used as it is: no dataset is made, no Mask-RG trained for it.
+    assert {p.name for p in (tmp_path / "runs").iterdir()} == {"objects"}
     out = tmp_path / "out"
     identity = json.loads((out / "benchmark.json").read_text())
     assert identity["policies"] == {"random": None} and len(identity["scorer_sha256"]) == 64
