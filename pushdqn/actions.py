@@ -64,3 +64,7 @@ class Policy(Protocol):
         """A push for an observation with at least "height_m" (H x W float32, metres above
         the table) and "colour" (H x W x 3 uint8) heightmaps."""
         ...
+
+    def start_episode(self) -> None:
+        """Forget the last episode (called before its first push; the baselines keep nothing)."""
+        ...

@@ -28,6 +28,11 @@ from pushdqn.pusher import PUSHER_RADIUS_M
 OCCUPIED_HEIGHT_M = 0.005  # a cell higher than this above the table holds an object
 
 
+class _Stateless:
+    def start_episode(self) -> None:
+        """A baseline keeps nothing from one push to the next."""
+
+
 def _random_argmax(values: np.ndarray, rng: np.random.Generator) -> tuple[int, ...]:
     """The index of the maximum, ties broken uniformly at random (argmax would always pick the
     first, biasing every tie towards the top-left corner)."""
@@ -40,7 +45,7 @@ def _clip_cell(row: float, col: float, side: int) -> tuple[int, int]:
 
 
 @dataclass(frozen=True)
-class HighestPointHeuristic:
+class HighestPointHeuristic(_Stateless):
     start_offset_cells: int = 10  # the paper: start 10 pixels before the highest point
     name: str = "heuristic"
 
@@ -58,7 +63,7 @@ class HighestPointHeuristic:
 
 
 @dataclass(frozen=True)
-class RandomPush:
+class RandomPush(_Stateless):
     name: str = "random"
 
     def act(self, observation: Mapping[str, np.ndarray], rng: np.random.Generator) -> Push:
@@ -71,7 +76,7 @@ class RandomPush:
 
 
 @dataclass(frozen=True)
-class RandomPushBeside:
+class RandomPushBeside(_Stateless):
     reach_cells: int = 12  # an object within this many cells ahead of the start (2.4 cm)
     resolution_m: float = Workspace.resolution_m  # for the pusher's footprint in cells
     name: str = "random-beside"
@@ -110,7 +115,7 @@ def _ahead(height: np.ndarray, direction: int, cells: int) -> np.ndarray:
 
 
 @dataclass(frozen=True)
-class VPGPushHeuristic:
+class VPGPushHeuristic(_Stateless):
     look_ahead_cells: int = 25
     rise_m: float = 0.02
     smoothing_cells: int = 25

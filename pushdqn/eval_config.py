@@ -30,8 +30,9 @@ def parse_cell(cell: str) -> tuple[int, int]:
 class PushDQNEvalConfig:
     policies: tuple[str, ...] = documented(
         ("dqn", "heuristic", "random"),
-        "policies: dqn (the train-pushdqn run's network), dqn:CHECKPOINT, heuristic, random, "
-        "random-beside, vpg-heuristic",
+        "policies: dqn (the train-pushdqn run's network), dqn:CHECKPOINT, dqn-no-repeat and "
+        "dqn-no-repeat:CHECKPOINT (the same, never repeating a push in a scene it did not "
+        "change), heuristic, random, random-beside, vpg-heuristic",
     )
     cells: tuple[str, ...] = documented(
         ("task1:1", "task1:2", "task1:3", "task2:2"),

@@ -59,6 +59,7 @@ def run_episode(
     steps.append(_step_record(0, env.last_score))
     on_step(0, obs, info, None)
     success = bool(info["already_solved"])
+    policy.start_episode()
     while not success and len(steps) <= max_pushes:
         push = policy.act(obs, rng)
         obs, reward, terminated, truncated, info = env.step(push.as_array())

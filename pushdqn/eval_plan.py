@@ -129,7 +129,8 @@ def heap_input_hashes(cfg: PushDQNEvalConfig) -> dict[str, str]:
         "missing heaps": str(cfg.heaps_dir)
     }
     for spec in cfg.policies:
-        path = Path(spec[4:]).expanduser() if spec.startswith("dqn:") else None
+        named = spec.startswith(("dqn:", "dqn-no-repeat:"))
+        path = Path(spec.split(":", 1)[1]).expanduser() if named else None
         if path is not None:
             hashes[spec] = file_sha256(path) if path.is_file() else "missing"
     return hashes

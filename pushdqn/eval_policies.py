@@ -17,6 +17,12 @@ from common.files import file_sha256
 from pushdqn.actions import Policy, Push
 from pushdqn.errors import BenchmarkError, CheckpointError
 
+# Push-DQN with one rule added to Algorithm 1: in a scene that the last pushes did not change
+# (Eq. 2's test: at most 300 heightmap cells moved by more than 1 cm), it takes its best push
+# not yet made there. At epsilon 0 in a deterministic simulator a push that changes nothing
+# leaves the same state, and the plain greedy network makes it again until the episode ends.
+NO_REPEAT = "dqn-no-repeat"
+
 BASELINE_LABELS = {
     "heuristic": "Heuristic (highest point)",
     "random": "Random",
@@ -31,6 +37,7 @@ class PolicySpec:
     slug: str  # folder and table name
     label: str
     checkpoint: Path | None  # the Q-network of a dqn policy
+    no_repeat: bool = False  # dqn-no-repeat: a push that changed nothing is not made again
 
     @property
     def deterministic(self) -> bool:
@@ -45,6 +52,11 @@ def policy_spec(spec: str, dqn_checkpoint: Path | None = None) -> PolicySpec:
 
     if spec in BASELINES:
         return PolicySpec(spec, spec, BASELINE_LABELS.get(spec, spec), None)
+    if spec == NO_REPEAT or spec.startswith(f"{NO_REPEAT}:"):
+        plain = policy_spec("dqn" + spec.removeprefix(NO_REPEAT), dqn_checkpoint)
+        slug = plain.slug.replace("dqn", NO_REPEAT, 1)
+        label = f"{plain.label[:-1]}, no push repeated unchanged)"
+        return PolicySpec(spec, slug, label, plain.checkpoint, no_repeat=True)
     if spec == "dqn":
         if dqn_checkpoint is None:
             raise BenchmarkError(
@@ -59,7 +71,7 @@ def policy_spec(spec: str, dqn_checkpoint: Path | None = None) -> PolicySpec:
         # Named by content: a retrained or overwritten last.pt gets a folder of its own.
         slug = f"dqn-{file_sha256(path)[:8]}"
         return PolicySpec(spec, slug, _dqn_label(state, path.parent.parent.name), path)
-    names = ", ".join([*BASELINES, "dqn", "dqn:CHECKPOINT"])
+    names = ", ".join([*BASELINES, "dqn", "dqn:CHECKPOINT", NO_REPEAT, f"{NO_REPEAT}:CHECKPOINT"])
     raise BenchmarkError(f"unknown policy {spec!r}: use one of {names}")
 
 
@@ -86,12 +98,16 @@ def check_q_checkpoint(path: Path, spec: str) -> dict:
 class QPolicy:
     """Push-DQN at evaluation: the greedy push of the Q-map (epsilon 0)."""
 
-    def __init__(self, checkpoint: Path, device: str = "auto", name: str = "dqn") -> None:
+    def __init__(
+        self, checkpoint: Path, device: str = "auto", name: str = "dqn", no_repeat: bool = False
+    ) -> None:
         from common.torch_runtime import resolve_device, resolve_precision
         from pushdqn.checkpoint import load_checkpoint
         from pushdqn.policy import PushQNet, memory_format
 
-        self.name = name
+        self.name, self.no_repeat = name, no_repeat
+        self._tried: list[Push] = []  # pushes made since the scene last changed (no_repeat)
+        self._last_height: np.ndarray | None = None
         self.device = resolve_device(device)
         state = load_checkpoint(checkpoint, map_location=self.device)
         # The precision and layout it acted with in training (each can change bf16's rounding
@@ -113,13 +129,35 @@ class QPolicy:
         colour = torch.from_numpy(np.ascontiguousarray(observation["colour"]))[None]
         height = torch.from_numpy(np.ascontiguousarray(observation["height_m"]))[None]
         with torch.no_grad(), autocast(self.device, self.precision):
-            q = self.net(colour.to(self.device), height.to(self.device))[0]
-        return greedy_push(q.float())
+            q = self.net(colour.to(self.device), height.to(self.device))[0].float()
+        if not self.no_repeat:
+            return greedy_push(q)
+        if not self._unchanged(observation["height_m"]):
+            self._tried = []
+        for p in self._tried:
+            q[p.direction, p.row, p.col] = -torch.inf
+        push = greedy_push(q)
+        self._tried.append(push)
+        self._last_height = np.array(observation["height_m"], copy=True)
+        return push
+
+    def start_episode(self) -> None:
+        self._tried, self._last_height = [], None
+
+    def _unchanged(self, height_m: np.ndarray) -> bool:
+        from pushdqn.env import EnvConfig
+        from pushdqn.heightmap import changed_pixels
+
+        if self._last_height is None:
+            return False
+        paper = EnvConfig()
+        moved = changed_pixels(self._last_height, height_m, paper.change_threshold_m)
+        return moved <= paper.change_pixels
 
 
 def make_policy(spec: PolicySpec, device: str = "auto") -> Policy:
     from pushdqn.baselines import BASELINES
 
     if spec.checkpoint is not None:
-        return QPolicy(spec.checkpoint, device, spec.slug)
+        return QPolicy(spec.checkpoint, device, spec.slug, spec.no_repeat)
     return BASELINES[spec.spec]

@@ -128,6 +128,7 @@ def play(
         }
     ]
     limit = max_pushes or env.cfg.max_pushes
+    policy.start_episode()
     for step in range(1, limit + 1):
         push = policy.act(obs, rng)
         obs, reward, terminated, truncated, info = env.step(push.as_array())

@@ -59,6 +59,52 @@ def test_a_trained_network_acts_from_its_checkpoint(tmp_path):
     assert policy.act(obs, np.random.default_rng(1)) == greedy_push(q[0].float())
 
 
+def test_no_repeat_takes_its_next_best_push_while_the_scene_stays_unchanged(tmp_path):
+    """dqn-no-repeat: in a scene its pushes have not changed (Eq. 2's test) it makes its best
+    push not yet made there; a changed scene or a new episode starts afresh. The plain policy
+    repeats its push."""
+    from pushdqn.eval_policies import QPolicy, policy_spec
+    from pushdqn.train import greedy_push
+
+    state = _state()
+    save_checkpoint(tmp_path / "last.pt", state)
+    spec = policy_spec(f"dqn-no-repeat:{tmp_path / 'last.pt'}")
+    assert spec.no_repeat and spec.deterministic and spec.slug.startswith("dqn-no-repeat-")
+    assert spec.label.endswith(", no push repeated unchanged)")
+    plain = QPolicy(tmp_path / "last.pt", device="cpu")
+    rule = QPolicy(tmp_path / "last.pt", device="cpu", no_repeat=True)
+    net = PushQNet("light")
+    net.load_state_dict(state["net"])
+    rng = np.random.default_rng(0)
+    height = rng.uniform(0.0, 0.05, (32, 32)).astype(np.float32)
+    colour = rng.integers(0, 256, (32, 32, 3), dtype=np.uint8)
+
+    def q_of(h: np.ndarray) -> torch.Tensor:
+        with torch.no_grad():
+            return net.eval()(torch.from_numpy(colour)[None], torch.from_numpy(h)[None])[0]
+
+    def best(h: np.ndarray, made: list) -> object:
+        q = q_of(h).clone()
+        for p in made:
+            q[p.direction, p.row, p.col] = -torch.inf
+        return greedy_push(q)
+
+    obs = {"colour": colour, "height_m": height}
+    first = best(height, [])
+    assert plain.act(obs, rng) == plain.act(obs, rng) == first
+    rule.start_episode()
+    assert rule.act(obs, rng) == first
+    second = rule.act(obs, rng)
+    assert second == best(height, [first]) != first
+    nudged = height.copy()
+    nudged[:2, :] += 0.02  # 64 cells moved by 2 cm: still unchanged (300 or fewer)
+    assert rule.act({"colour": colour, "height_m": nudged}, rng) == best(nudged, [first, second])
+    moved = height + 0.02  # every cell: changed, so nothing is excluded
+    assert rule.act({"colour": colour, "height_m": moved}, rng) == best(moved, [])
+    rule.start_episode()
+    assert rule.act(obs, rng) == first
+
+
 @pytest.mark.parametrize("trained_channels_last", [True, False, None])
 def test_a_network_acts_in_the_layout_it_trained_in(tmp_path, trained_channels_last):
     """bf16 rounds differently per memory layout, so the benchmark acts in the training's; a
