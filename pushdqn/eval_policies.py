@@ -19,8 +19,9 @@ from pushdqn.errors import BenchmarkError, CheckpointError
 
 # Push-DQN with one rule added to Algorithm 1: in a scene that the last pushes did not change
 # (Eq. 2's test: at most 300 heightmap cells moved by more than 1 cm), it takes its best push
-# not yet made there. At epsilon 0 in a deterministic simulator a push that changes nothing
-# leaves the same state, and the plain greedy network makes it again until the episode ends.
+# that does not start within the pusher's radius of one made there in the same direction. At
+# epsilon 0 in a deterministic simulator a push that changes nothing leaves the same state, and
+# the plain greedy network makes it again until the episode ends.
 NO_REPEAT = "dqn-no-repeat"
 
 BASELINE_LABELS = {
@@ -135,7 +136,7 @@ class QPolicy:
         if not self._unchanged(observation["height_m"]):
             self._tried = []
         for p in self._tried:
-            q[p.direction, p.row, p.col] = -torch.inf
+            exclude_around(q, p)
         push = greedy_push(q)
         self._tried.append(push)
         self._last_height = np.array(observation["height_m"], copy=True)
@@ -153,6 +154,19 @@ class QPolicy:
         paper = EnvConfig()
         moved = changed_pixels(self._last_height, height_m, paper.change_threshold_m)
         return moved <= paper.change_pixels
+
+
+def exclude_around(q, push: Push) -> None:
+    """Rule out `push` and the pushes in its direction that start within the pusher's radius of
+    it (the Q-map is smooth, so the next best push is usually one cell away, and a push that
+    moved nothing moves nothing from there either)."""
+    from pushdqn.env import EnvConfig
+    from pushdqn.pusher import PUSHER_RADIUS_M
+
+    r = int(round(PUSHER_RADIUS_M / EnvConfig().resolution_m))
+    rows = slice(max(0, push.row - r), push.row + r + 1)
+    cols = slice(max(0, push.col - r), push.col + r + 1)
+    q[push.direction, rows, cols] = -float("inf")
 
 
 def make_policy(spec: PolicySpec, device: str = "auto") -> Policy:

@@ -85,8 +85,8 @@ def test_no_repeat_takes_its_next_best_push_while_the_scene_stays_unchanged(tmp_
 
     def best(h: np.ndarray, made: list) -> object:
         q = q_of(h).clone()
-        for p in made:
-            q[p.direction, p.row, p.col] = -torch.inf
+        for p in made:  # each push made rules out its direction within 5 cells (1 cm)
+            q[p.direction, max(0, p.row - 5) : p.row + 6, max(0, p.col - 5) : p.col + 6] = -1e9
         return greedy_push(q)
 
     obs = {"colour": colour, "height_m": height}
@@ -96,6 +96,8 @@ def test_no_repeat_takes_its_next_best_push_while_the_scene_stays_unchanged(tmp_
     assert rule.act(obs, rng) == first
     second = rule.act(obs, rng)
     assert second == best(height, [first]) != first
+    apart = max(abs(second.row - first.row), abs(second.col - first.col)) > 5
+    assert second.direction != first.direction or apart  # no neighbour of the first push
     nudged = height.copy()
     nudged[:2, :] += 0.02  # 64 cells moved by 2 cm: still unchanged (300 or fewer)
     assert rule.act({"colour": colour, "height_m": nudged}, rng) == best(nudged, [first, second])
