@@ -22,7 +22,11 @@ def _executor(threads: int) -> ThreadPoolExecutor:
     # Keyed by process: a forked benchmark worker has none of its parent's threads.
     key = (os.getpid(), threads)
     if key not in _EXECUTORS:
-        _EXECUTORS[key] = ThreadPoolExecutor(threads, thread_name_prefix="roi-pool")
+        # One intra-op thread each: a new thread would otherwise start OpenMP teams as wide as
+        # the machine for its small ops, oversubscribing the cores the pool already fills.
+        _EXECUTORS[key] = ThreadPoolExecutor(
+            threads, thread_name_prefix="roi-pool", initializer=torch.set_num_threads, initargs=(1,)
+        )
     return _EXECUTORS[key]
 
 

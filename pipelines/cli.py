@@ -239,16 +239,21 @@ def _cmd_play(args: argparse.Namespace) -> int:
 def _cmd_eval_pushdqn(args: argparse.Namespace) -> int:
     from pushdqn.benchmark import run_benchmark
     from pushdqn.errors import BenchmarkError
-    from pushdqn.eval_policies import policy_spec
+    from pushdqn.eval_policies import NO_REPEAT, policy_spec
     from pushdqn.eval_stage import heap_objects_dirs, log_table
 
     config = _load(args)
-    # 'dqn' alone means the train-pushdqn run's network, which only the stage knows.
-    policies = tuple(args.policy) or tuple(p for p in config.pushdqn_eval.policies if p != "dqn")
+    # 'dqn' (and 'dqn-no-repeat') alone means the train-pushdqn run's network, which only the
+    # stage knows.
+    stage_own = ("dqn", NO_REPEAT)
+    policies = tuple(args.policy) or tuple(
+        p for p in config.pushdqn_eval.policies if p not in stage_own
+    )
     if not policies:
         raise BenchmarkError(
             "no policy to evaluate: pass --policy heuristic, --policy random or "
-            "--policy dqn:PATH/TO/last.pt ('dqn' alone is the stage's own network)"
+            "--policy dqn:PATH/TO/last.pt ('dqn' and 'dqn-no-repeat' alone are the stage's own "
+            "network)"
         )
     config = runner.replace_section(config, "pushdqn_eval", policies=policies)
     names = "+".join(policy_spec(p).slug for p in policies)
@@ -364,8 +369,9 @@ def build_parser() -> argparse.ArgumentParser:
         "--policy",
         action="append",
         default=[],
-        help="heuristic, random, random-beside, vpg-heuristic or dqn:CHECKPOINT (repeatable; "
-        "default: pushdqn_eval.policies without 'dqn')",
+        help="heuristic, random, random-beside, vpg-heuristic, dqn:CHECKPOINT or "
+        "dqn-no-repeat:CHECKPOINT (repeatable; default: pushdqn_eval.policies without 'dqn' "
+        "and 'dqn-no-repeat')",
     )
     p.add_argument("--checkpoint", required=True, help="Mask-RG checkpoint (the scorer)")
     p.add_argument(

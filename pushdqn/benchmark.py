@@ -38,7 +38,7 @@ from datagen.layouts_stage import generation_settings
 from pushdqn.errors import BenchmarkError
 from pushdqn.eval_config import PushDQNEvalConfig, parse_cell
 from pushdqn.eval_plan import plan
-from pushdqn.eval_policies import PolicySpec
+from pushdqn.eval_policies import NO_REPEAT_RULE, PolicySpec
 from pushdqn.eval_records import check_identity, collect, write_json
 from pushdqn.eval_workers import MakeEnv, run_jobs
 
@@ -156,6 +156,7 @@ def run_benchmark(
         "camera_px": config.pushdqn.camera_px,
         "scorer_sha256": file_sha256(Path(scorer_checkpoint)),
         "policies": {p.slug: file_sha256(p.checkpoint) if p.checkpoint else None for p in policies},
+        **({"no_repeat_rule": NO_REPEAT_RULE} if any(p.no_repeat for p in policies) else {}),
         "heaps": heap_input_hashes(cfg),
         "objects": {name: Path(d).name for name, d in sorted(objects_dirs.items())},
     }

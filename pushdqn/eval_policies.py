@@ -23,6 +23,9 @@ from pushdqn.errors import BenchmarkError, CheckpointError
 # epsilon 0 in a deterministic simulator a push that changes nothing leaves the same state, and
 # the plain greedy network makes it again until the episode ends.
 NO_REPEAT = "dqn-no-repeat"
+# Recorded in a benchmark's identity: a folder made under another version of the rule is not
+# resumed (1: the push alone was ruled out; 2: the pusher's radius around it, same direction).
+NO_REPEAT_RULE = 2
 
 BASELINE_LABELS = {
     "heuristic": "Heuristic (highest point)",

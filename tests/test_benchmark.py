@@ -342,6 +342,17 @@ def test_the_cli_refuses_an_unknown_policy_before_building_anything(tmp_path, ca
     assert not (tmp_path / "runs").exists()
 
 
+def test_the_cli_leaves_out_the_stages_own_networks_by_default(tmp_path, capsys):
+    from pipelines import cli
+
+    sets = ["--set", f"run_root={tmp_path / 'runs'}", "--set", f"cache_root={tmp_path / 'c'}"]
+    policies = ["--set", 'pushdqn_eval.policies=["dqn", "dqn-no-repeat"]']
+    argv = ["eval-pushdqn", "--checkpoint", str(tmp_path / "m.pt"), *sets, *policies]
+    assert cli.main([*argv, "--preset", "smoke"]) == cli.EXIT_EXPECTED_ERROR
+    assert "no policy to evaluate" in capsys.readouterr().err
+    assert not (tmp_path / "runs").exists()
+
+
 @pytest.mark.slow
 def test_smoke_benchmark_chain_from_empty_runs(tmp_path):
     from pipelines import cli
