@@ -112,6 +112,13 @@ class QPolicy:
         self.name, self.no_repeat = name, no_repeat
         self._tried: list[Push] = []  # pushes made since the scene last changed (no_repeat)
         self._last_height: np.ndarray | None = None
+        if no_repeat:  # the rule's constants, read once: Eq. 2's change test, the pusher's size
+            from pushdqn.env import EnvConfig
+            from pushdqn.pusher import PUSHER_RADIUS_M
+
+            paper = EnvConfig()
+            self._change = (paper.change_threshold_m, paper.change_pixels)
+            self._radius_cells = int(round(PUSHER_RADIUS_M / paper.resolution_m))
         self.device = resolve_device(device)
         state = load_checkpoint(checkpoint, map_location=self.device)
         # The precision and layout it acted with in training (each can change bf16's rounding
@@ -139,7 +146,7 @@ class QPolicy:
         if not self._unchanged(observation["height_m"]):
             self._tried = []
         for p in self._tried:
-            exclude_around(q, p)
+            exclude_around(q, p, self._radius_cells)
         push = greedy_push(q)
         self._tried.append(push)
         self._last_height = np.array(observation["height_m"], copy=True)
@@ -149,24 +156,18 @@ class QPolicy:
         self._tried, self._last_height = [], None
 
     def _unchanged(self, height_m: np.ndarray) -> bool:
-        from pushdqn.env import EnvConfig
         from pushdqn.heightmap import changed_pixels
 
         if self._last_height is None:
             return False
-        paper = EnvConfig()
-        moved = changed_pixels(self._last_height, height_m, paper.change_threshold_m)
-        return moved <= paper.change_pixels
+        threshold_m, pixels = self._change
+        return changed_pixels(self._last_height, height_m, threshold_m) <= pixels
 
 
-def exclude_around(q, push: Push) -> None:
-    """Rule out `push` and the pushes in its direction that start within the pusher's radius of
-    it (the Q-map is smooth, so the next best push is usually one cell away, and a push that
-    moved nothing moves nothing from there either)."""
-    from pushdqn.env import EnvConfig
-    from pushdqn.pusher import PUSHER_RADIUS_M
-
-    r = int(round(PUSHER_RADIUS_M / EnvConfig().resolution_m))
+def exclude_around(q, push: Push, r: int) -> None:
+    """Rule out `push` and the pushes in its direction that start within `r` cells of it (the
+    pusher's radius: the Q-map is smooth, so the next best push is usually one cell away, and a
+    push that moved nothing moves nothing from there either)."""
     rows = slice(max(0, push.row - r), push.row + r + 1)
     cols = slice(max(0, push.col - r), push.col + r + 1)
     q[push.direction, rows, cols] = -float("inf")
