@@ -32,6 +32,20 @@ def resolve_precision(precision: str, device: torch.device) -> str:
     return "bf16" if native_bf16(device) else "fp32"
 
 
+def precision_change(saved: str | None, resolved: str, key: str) -> str | None:
+    """Why a run must not resume, or None. A run resumes exactly only at the precision it began
+    with, and 'auto' resolves by the machine (bf16 on a Xeon with AMX, fp32 on an AVX2-only
+    EPYC), so a run moved to another kind of CPU would switch precision halfway. A checkpoint
+    from before the precision was recorded (`saved` None) is not checked."""
+    if saved is None or saved == resolved:
+        return None
+    return (
+        f"this run began in {saved} and {key} resolves to {resolved} on this machine, so it "
+        f"would not resume as it began. Resume with --set {key}={saved} (bf16 autocast also "
+        "runs, more slowly, on a CPU without bf16 hardware), or train anew with --force"
+    )
+
+
 def native_bf16(device: torch.device) -> bool:
     """Whether the device runs bf16 in hardware (a CUDA GPU that supports it; on a CPU,
     oneDNN's check for AVX-512-BF16 or AMX)."""

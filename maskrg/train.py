@@ -30,7 +30,13 @@ from pathlib import Path
 import torch
 
 from common.runlog import append_jsonl, cut_jsonl
-from common.torch_runtime import autocast, resolve_device, resolve_precision, set_threads
+from common.torch_runtime import (
+    autocast,
+    precision_change,
+    resolve_device,
+    resolve_precision,
+    set_threads,
+)
 from maskrg import cocoeval
 from maskrg.checkpoint import load_checkpoint, model_meta, save_checkpoint
 from maskrg.config import MaskRGConfig
@@ -198,6 +204,8 @@ def _train(
         # Read on the CPU: set_rng_state takes only CPU tensors (a CUDA-mapped RNG state is
         # refused), and load_state_dict moves weights and optimizer state to the model's device.
         state = load_checkpoint(last_path, map_location="cpu")
+        if why := precision_change(state.get("precision"), precision, "maskrg.precision"):
+            raise TrainingError(f"{last_path}: {why}")
         net.load_state_dict(state["model"])
         optimizer.load_state_dict(state["optimizer"])
         scheduler.load_state_dict(state["scheduler"])
@@ -229,6 +237,7 @@ def _train(
                 },
                 "best": best,
                 "config": asdict(cfg),
+                "precision": precision,
                 "dataset": {"name": train_set.name, "path": str(Path(dataset_dir).resolve())},
             },
         )

@@ -5,6 +5,8 @@ with the trained Q-network.
     net         the Q-network's state dict (pushdqn.policy.PushQNet)
     trunk       its trunk ("light" or "densenet121"): enough, with `net`, to rebuild it
     config      the resolved [pushdqn] section as a dict (its precision is the one to act with)
+    precisions  what the Q-network and the scorer ran in ({"pushdqn.precision": "bf16", ...}):
+                'auto' resolves by the machine, and a resumed run must keep them
     iteration   training iterations done; episode: the episode under way
     target      the target network's state dict (None without one)
     optimizer, replay (the replay index), env (the episode's MuJoCo state, None between

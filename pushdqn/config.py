@@ -67,6 +67,9 @@ class PushDQNConfig:
     precision: Literal["auto", "bf16", "fp32"] = documented(
         "auto", "autocast precision of the Q-network"
     )
+    scorer_precision: Literal["auto", "bf16", "fp32"] = documented(
+        "auto", "autocast precision of the scorer that gives the reward"
+    )
     channels_last: bool = documented(
         True,
         "the Q-network in channels_last layout on the CPU (its 16-direction maps about a third "

@@ -28,6 +28,7 @@ class ScoredEnvSpec:
     scorer_foreground_min_height_m: float = FOREGROUND_MIN_HEIGHT_M  # masks cut above the table
     camera_px: int = 0  # 0: the size the scorer was trained on
     device: str = "auto"
+    scorer_precision: str = "auto"  # bf16 where the machine runs it natively, else fp32
     min_objects: int = EnvConfig.min_objects  # of a random heap (reset without a heap file)
     max_objects: int = EnvConfig.max_objects
     # Eq. 2 and its change detection (the paper's values; Push-DQN's reward variants set them).
@@ -50,6 +51,7 @@ def make_scored_env(assets: list[Any], datagen_cfg: Any, spec: ScoredEnvSpec) ->
         spec.confidence,
         spec.iou,
         device=spec.device,
+        precision=spec.scorer_precision,
         proposals=proposals,
         foreground_min_height_m=spec.scorer_foreground_min_height_m,
     )

@@ -28,7 +28,13 @@ import torch
 import torch.nn.functional as F
 
 from common.runlog import append_jsonl, cut_jsonl, read_jsonl
-from common.torch_runtime import autocast, resolve_device, resolve_precision, set_threads
+from common.torch_runtime import (
+    autocast,
+    precision_change,
+    resolve_device,
+    resolve_precision,
+    set_threads,
+)
 from pushdqn.actions import Push
 from pushdqn.baselines import BASELINES
 from pushdqn.checkpoint import load_checkpoint, save_checkpoint
@@ -131,6 +137,12 @@ class Learner:
         return float(loss.detach()), (predicted_t.detach() - labels_t).cpu().numpy()
 
 
+def check_resumed_precisions(saved: dict, current: dict, ckpt: Path) -> None:
+    for key, resolved in current.items():
+        if resolved is not None and (why := precision_change(saved.get(key), resolved, key)):
+            raise PushDQNError(f"{ckpt}: {why}")
+
+
 def make_optimizer(net: PushQNet, cfg: PushDQNConfig) -> torch.optim.Optimizer:
     if cfg.optimizer == "adamw":
         return torch.optim.AdamW(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
@@ -167,10 +179,16 @@ def train(
     replay = PrioritizedReplay(store, cfg.replay_capacity, cfg.replay_alpha, cfg.replay_beta)
     rng = np.random.default_rng(np.random.SeedSequence([seed, 1]))
     iteration, episode, obs, state_id = 0, 0, None, None
+    # Both resolve by the machine when 'auto'; a resumed run must keep what it began with.
+    precisions = {
+        "pushdqn.precision": precision,
+        "pushdqn.scorer_precision": getattr(env.score_fn, "precision", None),
+    }
     if ckpt.is_file():
         # Read on the CPU: set_rng_state takes only CPU tensors (a CUDA-mapped RNG state is
         # refused), and load_state_dict moves weights and optimizer state to the model's device.
         state = load_checkpoint(ckpt, map_location="cpu")
+        check_resumed_precisions(state.get("precisions", {}), precisions, ckpt)
         net.load_state_dict(state["net"])
         if target is not None:
             target.load_state_dict(state["target"])
@@ -208,6 +226,7 @@ def train(
                 "state_id": state_id,
                 "rng": {"numpy": rng.bit_generator.state, "torch": torch.get_rng_state()},
                 "config": asdict(cfg),
+                "precisions": precisions,
                 "trunk": cfg.trunk,
             },
         )

@@ -128,6 +128,25 @@ def test_stopped_run_resumes_with_the_uninterrupted_losses(maskrg_dataset, unint
     assert_same_losses(tmp_path, uninterrupted, iterations=8)
 
 
+def test_a_run_resumes_only_in_the_precision_it_began_with(maskrg_dataset, tmp_path):
+    # 'auto' resolves by the machine (bf16 with AMX, fp32 on an AVX2-only EPYC): a run moved
+    # between them must not switch halfway, and its checkpoint must survive the refusal.
+    train_mod.train(
+        maskrg_dataset,
+        tmp_path,
+        replace(TINY, precision="fp32"),
+        seed=0,
+        log=LOG,
+        stop_after_iters=3,
+    )
+    last = tmp_path / "checkpoints" / "last.pt"
+    assert load_checkpoint(last)["precision"] == "fp32"
+    before = last.read_bytes()
+    with pytest.raises(TrainingError, match=r"--set maskrg\.precision=fp32"):
+        train_mod.train(maskrg_dataset, tmp_path, replace(TINY, precision="bf16"), seed=0, log=LOG)
+    assert last.read_bytes() == before
+
+
 def test_log_lines_after_the_checkpoint_are_dropped_on_resume(maskrg_dataset, tmp_path):
     train_mod.train(maskrg_dataset, tmp_path, TINY, seed=0, log=LOG, stop_after_iters=3)
     # A kill between checkpoints leaves log lines the resumed run will write again.

@@ -15,6 +15,7 @@ import torch
 
 from pushdqn.checkpoint import load_checkpoint
 from pushdqn.config import PushDQNConfig
+from pushdqn.errors import PushDQNError
 from pushdqn.policy import PushQNet
 from pushdqn.replay import PrioritizedReplay, StateStore, Transition
 from pushdqn.train import Learner, epsilon_at, train
@@ -75,6 +76,40 @@ def test_stopped_training_resumes_with_the_same_actions_and_losses(env, tmp_path
     assert (tmp_path / "full" / "failure_rate.png").is_file()
     # Resumed from, and written as, the versioned format (pushdqn.checkpoint).
     assert load_checkpoint(tmp_path / "resumed" / "checkpoints" / "last.pt")["iteration"] == 6
+
+
+class _OracleIn:
+    """The oracle, as a scorer that runs in `precision`."""
+
+    def __init__(self, precision: str) -> None:
+        self.precision = precision
+
+    def __call__(self, depth_m, instance_ids, n_objects):
+        return _oracle(depth_m, instance_ids, n_objects)
+
+
+def test_a_run_resumes_only_in_the_precisions_it_began_with(env, tmp_path):
+    # 'auto' resolves to bf16 on a Xeon with AMX and to fp32 on an AVX2-only EPYC: a run moved
+    # between them must not switch halfway, and its checkpoint must survive the refusal.
+    env.score_fn = _OracleIn("fp32")
+    try:
+        train(env, tmp_path, CFG, seed=0, log=LOG, stop_after=3)
+        ckpt = tmp_path / "checkpoints" / "last.pt"
+        assert load_checkpoint(ckpt)["precisions"] == {
+            "pushdqn.precision": "fp32",
+            "pushdqn.scorer_precision": "fp32",
+        }
+        before = ckpt.read_bytes()
+        with pytest.raises(PushDQNError, match=r"--set pushdqn\.precision=fp32"):
+            train(env, tmp_path, replace(CFG, precision="bf16"), seed=0, log=LOG)
+        env.score_fn = _OracleIn("bf16")
+        with pytest.raises(PushDQNError, match=r"--set pushdqn\.scorer_precision=fp32"):
+            train(env, tmp_path, CFG, seed=0, log=LOG)
+        assert ckpt.read_bytes() == before
+        env.score_fn = _OracleIn("fp32")
+        assert train(env, tmp_path, CFG, seed=0, log=LOG)["iterations"] == 6
+    finally:
+        env.score_fn = _oracle
 
 
 def test_a_finished_run_asked_for_more_continues_as_one_long_run(env, tmp_path):
