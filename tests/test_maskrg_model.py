@@ -10,6 +10,7 @@ import torch
 from torchvision.ops import poolers, roi_align
 
 from common.torch_runtime import autocast, resolve_precision
+from maskrg import roi_pool
 from maskrg.config import ModelConfig
 from maskrg.inference import pool_from_float32_features, prepare_for_inference
 from maskrg.model import build_backbone, build_model, set_score_threshold
@@ -106,7 +107,8 @@ def test_inference_pools_from_float32_maps_and_predicts_bit_identically(monkeypa
 
 def test_inference_pools_boxes_on_every_thread_with_the_same_result(monkeypatch):
     """ThreadedRoIAlign splits the boxes over the intra-op threads at inference; the detections
-    are exactly those of pooling them in one call, and training keeps torchvision's path."""
+    are exactly those of pooling them in one call, and a one-image training batch keeps
+    torchvision's path."""
     torch.manual_seed(0)
     cfg = replace(SMALL, backbone="resnet18_fpn", score_threshold=0.0, mask_head_layers=2)
     model = prepare_for_inference(build_model(cfg, 96), torch.device("cpu"))
@@ -153,6 +155,79 @@ def test_inference_pools_boxes_on_every_thread_with_the_same_result(monkeypatch)
     assert len(out["scores"]) > 0
     for key in ("scores", "boxes", "masks", "labels"):
         assert torch.equal(out[key], expected[key]), key
+
+
+def _two_scene_batch() -> tuple[list[torch.Tensor], list[dict]]:
+    gen = torch.Generator().manual_seed(1)
+    images, targets = [], []
+    for boxes in ([[10, 10, 40, 40], [50, 20, 90, 60], [5, 60, 30, 92]], [[20, 30, 70, 80]]):
+        masks = torch.zeros(len(boxes), 96, 96, dtype=torch.uint8)
+        for m, (x1, y1, x2, y2) in zip(masks, boxes, strict=True):
+            m[y1:y2, x1:x2] = 1
+        images.append(torch.randn(3, 96, 96, generator=gen))
+        targets.append(
+            {
+                "boxes": torch.tensor(boxes, dtype=torch.float32),
+                "labels": torch.ones(len(boxes), dtype=torch.int64),
+                "masks": masks,
+            }
+        )
+    return images, targets
+
+
+@pytest.mark.parametrize("precision", ["fp32", "bf16"])
+def test_training_scatters_each_images_gradients_on_its_own_thread_exactly(precision, monkeypatch):
+    """In training, ThreadedRoIAlign's backward pass runs image by image on pool threads; the
+    losses and every parameter's gradient are bit-identical to torchvision's single-threaded
+    pooling, in float32 and under bf16 autocast."""
+    cfg = replace(SMALL, backbone="resnet18_fpn", mask_head_layers=2)
+    images, targets = _two_scene_batch()
+    scattered_on: list[int] = []
+    executor, by_image_rule = roi_pool._executor, ThreadedRoIAlign._backward_by_image
+
+    def spying_executor(threads: int):
+        pool = executor(threads)
+
+        def spied(fn):
+            def run(image: int):
+                scattered_on.append(threading.get_ident())
+                return fn(image)
+
+            return run
+
+        return type("Spy", (), {"map": lambda self, fn, items: pool.map(spied(fn), items)})()
+
+    def step(by_image: bool) -> tuple[dict, list[torch.Tensor]]:
+        monkeypatch.setattr(
+            ThreadedRoIAlign,
+            "_backward_by_image",
+            by_image_rule if by_image else lambda self, x, boxes: False,
+        )
+        torch.manual_seed(0)
+        model = build_model(cfg, 96).train()
+        with autocast(torch.device("cpu"), precision):
+            model(images, targets)  # the first call sets the level scales
+            losses = model(images, targets)
+        sum(v.float() for v in losses.values()).backward()
+        grads = [p.grad for p in model.parameters() if p.grad is not None]
+        return {k: v.detach() for k, v in losses.items()}, grads
+
+    monkeypatch.setattr(roi_pool, "_executor", spying_executor)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        expected_losses, expected_grads = step(by_image=False)
+        assert not scattered_on
+        losses, grads = step(by_image=True)
+    finally:
+        torch.set_num_threads(threads)
+    # Box head and mask head, 4 levels each, 2 images: every scatter on a pool thread.
+    assert len(scattered_on) == 2 * 4 * 2
+    assert threading.get_ident() not in scattered_on
+    for key, value in expected_losses.items():
+        assert torch.equal(losses[key], value), key
+    assert len(grads) == len(expected_grads) > 0
+    assert all(torch.equal(g, e) for g, e in zip(grads, expected_grads, strict=True))
 
 
 def test_config_rejects_bad_values():

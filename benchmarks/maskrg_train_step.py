@@ -1,0 +1,161 @@
+"""Mask-RG training-step speed of a preset, and where a step's time goes.
+
+    .venv/bin/python benchmarks/maskrg_train_step.py --dataset DIR [--preset cpu]
+        [--iterations 12] [--profile] [--out benchmarks/results/maskrg_train_step.json]
+
+Times the preset's training step (its model, crops, input encoding, batch, and the precision
+`auto` resolves to on this machine) on real batches of the dataset, two ways at once:
+
+    torchvision   RoIAlign's backward pass in torchvision's single call (one thread on a CPU)
+    by image      ThreadedRoIAlign's: each image's boxes scattered back on a thread of their own
+
+Both models start from the same weights and see the same batches, and their gradients are
+bit-identical (tests/test_maskrg_model.py), so they do exactly the same work; they alternate
+step by step, in turn first, so a machine's drift falls on both. `--profile` adds the operators
+that take most of one step and the convolutions by input shape. Nothing is asserted; the figures
+go into the README.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
+
+import argparse  # noqa: E402
+import statistics  # noqa: E402
+import time  # noqa: E402
+
+import torch  # noqa: E402
+
+from common.machine import machine  # noqa: E402
+from common.torch_runtime import autocast, resolve_precision  # noqa: E402
+from maskrg.data import (  # noqa: E402
+    Augment,
+    DepthCocoDataset,
+    collate,
+    preprocessing_for,
+    read_dataset_meta,
+)
+from maskrg.model import build_model  # noqa: E402
+from maskrg.roi_pool import ThreadedRoIAlign  # noqa: E402
+from pipelines.cache import write_json_atomic  # noqa: E402
+from pipelines.config import load_config  # noqa: E402
+
+BY_IMAGE = ThreadedRoIAlign._backward_by_image
+
+
+def _one_call(self, x, boxes) -> bool:
+    return False
+
+
+VARIANTS = {"torchvision": _one_call, "by image": BY_IMAGE}
+
+
+def step(net, optimizer, batch, precision: str) -> float:
+    images, targets = batch
+    start = time.perf_counter()
+    with autocast(torch.device("cpu"), precision):
+        losses = net(images, targets)
+    optimizer.zero_grad()
+    sum(v.float() for v in losses.values()).backward()
+    optimizer.step()
+    return time.perf_counter() - start
+
+
+def profile_step(net, optimizer, batch, precision: str) -> dict:
+    from torch.profiler import ProfilerActivity, profile
+
+    with profile(activities=[ProfilerActivity.CPU], record_shapes=True) as prof:
+        step(net, optimizer, batch, precision)
+    total = sum(e.self_cpu_time_total for e in prof.key_averages())
+    ops = sorted(prof.key_averages(), key=lambda e: -e.self_cpu_time_total)[:12]
+    convs = [
+        e
+        for e in prof.key_averages(group_by_input_shape=True)
+        if e.key in ("aten::mkldnn_convolution", "aten::convolution_backward")
+    ]
+    convs.sort(key=lambda e: -e.self_cpu_time_total)
+    return {
+        "self_ms_total": total / 1e3,
+        "operators": [
+            {"op": e.key, "self_ms": e.self_cpu_time_total / 1e3, "calls": e.count} for e in ops
+        ],
+        "convolutions_by_shape": [
+            {
+                "op": e.key,
+                "self_ms": e.self_cpu_time_total / 1e3,
+                "calls": e.count,
+                "input_shapes": e.input_shapes[:2],
+            }
+            for e in convs[:10]
+        ],
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--dataset", required=True, type=Path, help="a datagen dataset folder")
+    parser.add_argument("--preset", default="cpu")
+    parser.add_argument("--iterations", type=int, default=12, help="timed steps of each variant")
+    parser.add_argument("--profile", action="store_true")
+    parser.add_argument("--out", type=Path, default=None, help="also write the JSON here")
+    args = parser.parse_args()
+
+    cfg = load_config(args.preset).maskrg
+    camera = read_dataset_meta(args.dataset)["camera"]
+    prep = preprocessing_for(
+        cfg.input_encoding, cfg.depth_near_m, cfg.depth_far_m, cfg.height_range_m, camera
+    )
+    augment = Augment(cfg.augment_flips, cfg.augment_rot90, cfg.depth_noise_m)
+    data = DepthCocoDataset(args.dataset, "train", prep, augment, 0, 64, cfg.train_crop_px)
+    native = max(data.images[0]["height"], data.images[0]["width"])
+    torch.set_num_threads(cfg.threads or torch.get_num_threads())
+    precision = resolve_precision(cfg.precision, torch.device("cpu"))
+    nets, optimizers = {}, {}
+    for name in VARIANTS:
+        torch.manual_seed(0)
+        nets[name] = build_model(cfg.model, native).train()
+        optimizers[name] = torch.optim.SGD(nets[name].parameters(), lr=1e-3, momentum=0.9)
+
+    def batch(i: int):
+        n = cfg.batch_size
+        return collate([data[(i * n + k) % len(data)] for k in range(n)])
+
+    times: dict[str, list[float]] = {name: [] for name in VARIANTS}
+    for i in range(args.iterations + 1):  # step 0 warms up (and sets the level scales)
+        names = list(VARIANTS) if i % 2 == 0 else list(VARIANTS)[::-1]
+        b = batch(i)
+        for name in names:
+            ThreadedRoIAlign._backward_by_image = VARIANTS[name]
+            seconds = step(nets[name], optimizers[name], b, precision)
+            if i:
+                times[name].append(seconds)
+    report = {
+        "machine": machine(),
+        "torch_threads": torch.get_num_threads(),
+        "preset": args.preset,
+        "precision": precision,
+        "batch": cfg.batch_size,
+        "train_crop_px": cfg.train_crop_px,
+        "dataset": str(args.dataset),
+        "iterations_each": args.iterations,
+        "s_per_iter_median": {k: statistics.median(v) for k, v in times.items()},
+        "images_per_s": {k: cfg.batch_size / statistics.median(v) for k, v in times.items()},
+        "s_per_iter": times,
+    }
+    if args.profile:
+        ThreadedRoIAlign._backward_by_image = BY_IMAGE
+        report["profile_by_image"] = profile_step(
+            nets["by image"], optimizers["by image"], batch(0), precision
+        )
+    ThreadedRoIAlign._backward_by_image = BY_IMAGE
+    for name, seconds in report["s_per_iter_median"].items():
+        print(f"{name:12s} {seconds:.3f} s/step  {report['images_per_s'][name]:.2f} images/s")
+    if args.out:
+        write_json_atomic(args.out, report)
+
+
+if __name__ == "__main__":
+    main()
