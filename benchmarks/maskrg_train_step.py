@@ -1,7 +1,8 @@
 """Mask-RG training-step speed of a preset, and where a step's time goes.
 
     .venv/bin/python benchmarks/maskrg_train_step.py --dataset DIR [--preset cpu]
-        [--iterations 12] [--profile] [--out benchmarks/results/maskrg_train_step.json]
+        [--iterations 12] [--profile] [--model-set KEY=VALUE ...]
+        [--out benchmarks/results/maskrg_train_step.json]
 
 Times the preset's training step (its model, crops, input encoding, batch, and the precision
 `auto` resolves to on this machine) on real batches of the dataset, two ways at once:
@@ -11,9 +12,11 @@ Times the preset's training step (its model, crops, input encoding, batch, and t
 
 Both models start from the same weights and see the same batches, and their gradients are
 bit-identical (tests/test_maskrg_model.py), so they do exactly the same work; they alternate
-step by step, in turn first, so a machine's drift falls on both. `--profile` adds the operators
-that take most of one step and the convolutions by input shape. Nothing is asserted; the figures
-go into the README.
+step by step, in turn first, so a machine's drift falls on both. `--model-set` (maskrg.model
+keys, e.g. fpn_channels=128) adds a third network, the preset's with those keys changed and the
+by-image backward, timed in the same rotation: another network, so only its speed compares.
+`--profile` adds the operators that take most of one step and the convolutions by input shape.
+Nothing is asserted; the figures go into the README.
 """
 
 from __future__ import annotations
@@ -24,6 +27,8 @@ from pathlib import Path
 sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
 
 import argparse  # noqa: E402
+import dataclasses  # noqa: E402
+import json  # noqa: E402
 import statistics  # noqa: E402
 import time  # noqa: E402
 
@@ -100,6 +105,10 @@ def main() -> None:
     parser.add_argument("--preset", default="cpu")
     parser.add_argument("--iterations", type=int, default=12, help="timed steps of each variant")
     parser.add_argument("--profile", action="store_true")
+    parser.add_argument(
+        "--model-set", action="append", default=[], metavar="KEY=VALUE",
+        help="a maskrg.model key of a third network (JSON value), e.g. fpn_channels=128",
+    )  # fmt: skip
     parser.add_argument("--out", type=Path, default=None, help="also write the JSON here")
     args = parser.parse_args()
 
@@ -113,22 +122,29 @@ def main() -> None:
     native = max(data.images[0]["height"], data.images[0]["width"])
     torch.set_num_threads(cfg.threads or torch.get_num_threads())
     precision = resolve_precision(cfg.precision, torch.device("cpu"))
+    overrides = {k: json.loads(v) for k, _, v in (item.partition("=") for item in args.model_set)}
+    variants = dict(VARIANTS)
+    models = {name: cfg.model for name in VARIANTS}
+    if overrides:
+        name = ", ".join(args.model_set)
+        variants[name], models[name] = BY_IMAGE, dataclasses.replace(cfg.model, **overrides)
     nets, optimizers = {}, {}
-    for name in VARIANTS:
+    for name, model_cfg in models.items():
         torch.manual_seed(0)
-        nets[name] = build_model(cfg.model, native).train()
+        nets[name] = build_model(model_cfg, native).train()
         optimizers[name] = torch.optim.SGD(nets[name].parameters(), lr=1e-3, momentum=0.9)
 
     def batch(i: int):
         n = cfg.batch_size
         return collate([data[(i * n + k) % len(data)] for k in range(n)])
 
-    times: dict[str, list[float]] = {name: [] for name in VARIANTS}
+    times: dict[str, list[float]] = {name: [] for name in variants}
     for i in range(args.iterations + 1):  # step 0 warms up (and sets the level scales)
-        names = list(VARIANTS) if i % 2 == 0 else list(VARIANTS)[::-1]
+        k = i % len(variants)
+        names = list(variants)[k:] + list(variants)[:k]  # each first in turn
         b = batch(i)
         for name in names:
-            ThreadedRoIAlign._backward_by_image = VARIANTS[name]
+            ThreadedRoIAlign._backward_by_image = variants[name]
             seconds = step(nets[name], optimizers[name], b, precision)
             if i:
                 times[name].append(seconds)
@@ -140,6 +156,7 @@ def main() -> None:
         "batch": cfg.batch_size,
         "train_crop_px": cfg.train_crop_px,
         "dataset": str(args.dataset),
+        "model_overrides": overrides,
         "iterations_each": args.iterations,
         "s_per_iter_median": {k: statistics.median(v) for k, v in times.items()},
         "images_per_s": {k: cfg.batch_size / statistics.median(v) for k, v in times.items()},

@@ -72,6 +72,11 @@ class ModelConfig:
         "part is 5 pixels per cell at the boundary",
     )
     mask_head_channels: int = documented(256, "channels of the mask head's conv layers")
+    fpn_channels: int = documented(
+        256,
+        "channels of the FPN's levels (ResNet backbones; torchvision: 256): what the RPN and "
+        "ROI heads read, so the stride-4 level's convolutions cost its square",
+    )
     first_conv_fp32: bool = documented(
         False, "run the backbone's first convolution in float32 under bf16 autocast"
     )
@@ -99,6 +104,8 @@ class ModelConfig:
             raise ValueError(
                 f"mask_head_channels must be in [16, 512], got {self.mask_head_channels}"
             )
+        if not 32 <= self.fpn_channels <= 512:
+            raise ValueError(f"fpn_channels must be in [32, 512], got {self.fpn_channels}")
 
 
 @dataclass(frozen=True)

@@ -13,11 +13,13 @@ from collections.abc import Callable
 
 import torch
 from torch import nn
+from torchvision.models import resnet
 from torchvision.models.detection import MaskRCNN
 from torchvision.models.detection.anchor_utils import AnchorGenerator
-from torchvision.models.detection.backbone_utils import mobilenet_backbone, resnet_fpn_backbone
+from torchvision.models.detection.backbone_utils import BackboneWithFPN, mobilenet_backbone
 from torchvision.models.detection.mask_rcnn import MaskRCNNHeads, MaskRCNNPredictor
 from torchvision.models.detection.transform import GeneralizedRCNNTransform
+from torchvision.ops.feature_pyramid_network import LastLevelMaxPool
 
 from maskrg.config import ModelConfig
 from maskrg.roi_pool import ThreadedRoIAlign
@@ -41,9 +43,12 @@ def norm_layer(kind: str) -> Callable[[int], nn.Module]:
 def build_backbone(cfg: ModelConfig) -> nn.Module:
     norm = norm_layer(cfg.norm)
     if cfg.backbone in ("resnet50_fpn", "resnet18_fpn"):
-        name = cfg.backbone.removesuffix("_fpn")
-        return resnet_fpn_backbone(
-            backbone_name=name, weights=None, norm_layer=norm, trainable_layers=5
+        return resnet_fpn(cfg.backbone.removesuffix("_fpn"), norm, cfg.fpn_channels)
+    if cfg.fpn_channels != 256:
+        raise ValueError(
+            f"fpn_channels={cfg.fpn_channels} needs a ResNet backbone (torchvision's "
+            f"{cfg.backbone} has a 256-channel FPN): set maskrg.model.fpn_channels=256 or "
+            "maskrg.model.backbone=resnet18_fpn"
         )
     if cfg.backbone == "mobilenet_v3_fpn":
         return mobilenet_backbone(
@@ -55,6 +60,23 @@ def build_backbone(cfg: ModelConfig) -> nn.Module:
             returned_layers=_MOBILENET_RETURNED_LAYERS,
         )
     raise ValueError(f"unknown backbone '{cfg.backbone}'")
+
+
+def resnet_fpn(name: str, norm: Callable[[int], nn.Module], fpn_channels: int) -> BackboneWithFPN:
+    """A ResNet from scratch, every layer trainable, under an FPN of `fpn_channels` on its four
+    stages plus a max-pooled fifth level: torchvision's resnet_fpn_backbone, whose FPN is always
+    256 wide (at 256 the two are the same network, weights included, tested). The FPN's width is
+    what every later layer reads: the stride-4 level's 3x3 convolutions and the RPN head, the
+    box head's first layer and the mask head's input."""
+    body = getattr(resnet, name)(weights=None, norm_layer=norm)
+    stage2 = body.inplanes // 8  # the first stage's output channels
+    return BackboneWithFPN(
+        body,
+        return_layers={f"layer{k}": str(k - 1) for k in (1, 2, 3, 4)},
+        in_channels_list=[stage2 * 2 ** (k - 1) for k in (1, 2, 3, 4)],
+        out_channels=fpn_channels,
+        extra_blocks=LastLevelMaxPool(),
+    )
 
 
 class NativeScaleTransform(GeneralizedRCNNTransform):

@@ -7,6 +7,7 @@ from dataclasses import replace
 
 import pytest
 import torch
+from torchvision.models.detection.backbone_utils import resnet_fpn_backbone
 from torchvision.ops import poolers, roi_align
 
 from common.torch_runtime import autocast, resolve_precision
@@ -230,11 +231,49 @@ def test_training_scatters_each_images_gradients_on_its_own_thread_exactly(preci
     assert all(torch.equal(g, e) for g, e in zip(grads, expected_grads, strict=True))
 
 
+@pytest.mark.parametrize("backbone", ["resnet18_fpn", "resnet50_fpn"])
+def test_the_default_fpn_is_torchvisions_weights_included(backbone):
+    cfg = replace(SMALL, backbone=backbone, norm="group")
+    torch.manual_seed(0)
+    ours = build_backbone(cfg).state_dict()
+    torch.manual_seed(0)
+    theirs = resnet_fpn_backbone(
+        backbone_name=backbone.removesuffix("_fpn"),
+        weights=None,
+        norm_layer=lambda c: torch.nn.GroupNorm(32, c),
+        trainable_layers=5,
+    ).state_dict()
+    assert list(ours) == list(theirs)
+    assert all(torch.equal(ours[k], theirs[k]) for k in ours)
+
+
+def test_a_narrower_fpn_feeds_every_head_and_trains():
+    cfg = replace(SMALL, backbone="resnet18_fpn", norm="group", fpn_channels=128)
+    torch.manual_seed(0)
+    model = build_model(cfg, 96).train()
+    features = model.backbone(torch.randn(1, 3, 96, 96))
+    assert [f.shape[1] for f in features.values()] == [128] * 5
+    assert model.rpn.head.conv[0][0].in_channels == 128
+    assert model.roi_heads.mask_head[0][0].in_channels == 128
+    images, targets = _two_scene_batch()
+    losses = model(images, targets)
+    assert all(torch.isfinite(v) for v in losses.values())
+    sum(losses.values()).backward()
+    assert all(p.grad is not None for p in model.backbone.fpn.parameters())
+    # Fewer parameters than the 256-wide FPN's network: the heads read 128 channels.
+    wide = sum(p.numel() for p in build_model(replace(cfg, fpn_channels=256), 96).parameters())
+    assert sum(p.numel() for p in model.parameters()) < wide
+
+
 def test_config_rejects_bad_values():
     with pytest.raises(ValueError, match="detections_per_image must be >= 100"):
         ModelConfig(detections_per_image=50)
     with pytest.raises(ValueError, match="one size per feature level"):
         build_model(replace(SMALL, anchor_sizes=(16, 32)), 128)
+    with pytest.raises(ValueError, match="fpn_channels must be in"):
+        ModelConfig(fpn_channels=16)
+    with pytest.raises(ValueError, match="needs a ResNet backbone"):
+        build_backbone(replace(SMALL, backbone="mobilenet_v3_fpn", fpn_channels=128))
 
 
 def test_precision_resolution():
