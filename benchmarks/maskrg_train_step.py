@@ -15,7 +15,8 @@ bit-identical (tests/test_maskrg_model.py), so they do exactly the same work; th
 step by step, in turn first, so a machine's drift falls on both. `--model-set` (maskrg.model
 keys, e.g. fpn_channels=128) adds a third network, the preset's with those keys changed and the
 by-image backward, timed in the same rotation: another network, so only its speed compares.
-`--profile` adds the operators that take most of one step and the convolutions by input shape.
+`--profile` adds, for each network, the operators that take most of one step and the
+convolutions by input shape.
 Nothing is asserted; the figures go into the README.
 """
 
@@ -163,10 +164,12 @@ def main() -> None:
         "s_per_iter": times,
     }
     if args.profile:
-        ThreadedRoIAlign._backward_by_image = BY_IMAGE
-        report["profile_by_image"] = profile_step(
-            nets["by image"], optimizers["by image"], batch(0), precision
-        )
+        report["profiles"] = {}
+        for name, rule in variants.items():
+            ThreadedRoIAlign._backward_by_image = rule
+            report["profiles"][name] = profile_step(
+                nets[name], optimizers[name], batch(0), precision
+            )
     ThreadedRoIAlign._backward_by_image = BY_IMAGE
     for name, seconds in report["s_per_iter_median"].items():
         print(f"{name:12s} {seconds:.3f} s/step  {report['images_per_s'][name]:.2f} images/s")

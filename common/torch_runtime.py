@@ -32,17 +32,21 @@ def resolve_precision(precision: str, device: torch.device) -> str:
     return "bf16" if native_bf16(device) else "fp32"
 
 
-def precision_change(saved: str | None, resolved: str, key: str) -> str | None:
+def precision_change(saved: str | None, resolved: str, key: str, stage: str) -> str | None:
     """Why a run must not resume, or None. A run resumes exactly only at the precision it began
     with, and 'auto' resolves by the machine (bf16 on a Xeon with AMX, fp32 on an AVX2-only
-    EPYC), so a run moved to another kind of CPU would switch precision halfway. A checkpoint
-    from before the precision was recorded (`saved` None) is not checked."""
+    EPYC), so a run moved to another kind of CPU would switch precision halfway. Setting the
+    key instead would name another run (it is part of the fingerprint), so the ways on are the
+    other kind of machine or a new run. A checkpoint from before the precision was recorded
+    (`saved` None) is not checked."""
     if saved is None or saved == resolved:
         return None
+    where = "a CPU with AMX or AVX-512-BF16" if saved == "bf16" else "a CPU without bf16 hardware"
     return (
-        f"this run began in {saved} and {key} resolves to {resolved} on this machine, so it "
-        f"would not resume as it began. Resume with --set {key}={saved} (bf16 autocast also "
-        "runs, more slowly, on a CPU without bf16 hardware), or train anew with --force"
+        f"this run began in {saved} and would go on in {resolved} here ({key}; 'auto' picks bf16 "
+        f"only where the CPU runs it natively: on an AVX2-only EPYC a bf16 training step of the "
+        f"cpu preset took 132 s against 3.7 s in fp32). Continue it on {where}, or train anew "
+        f"here with `pipelines run {stage} --force` (this run's checkpoints are then discarded)"
     )
 
 

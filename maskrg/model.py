@@ -115,8 +115,8 @@ def mask_sampling_ratio(mask_roi_size: int) -> int:
 
     torchvision's 14x14 window takes 2x2 samples per bin, 28 feature samples per side. A finer
     window keeps about that density with fewer samples per bin: at 28 one sample per bin reads the
-    same points' worth of features, and RoIAlign's backward pass (single-threaded on the CPU, the
-    largest cost of a training step at 28) does a quarter of the work. The density is exactly 28
+    same points' worth of features, and RoIAlign's backward pass (one thread per image on the
+    CPU, the largest cost of a training step at 28) does a quarter of the work. The density is exactly 28
     per side only where 28 is a multiple of the window (7, 14, 28); other windows get the nearest
     whole ratio.
     """

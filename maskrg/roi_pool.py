@@ -96,7 +96,11 @@ class ThreadedRoIAlign(MultiScaleRoIAlign):
         if self.scales is None or len(boxes) < 2 or torch.get_num_threads() < 2:
             return False
         maps = [x[name] for name in self.featmap_names]
-        return torch.is_grad_enabled() and all(m.device.type == "cpu" for m in maps)
+        if not torch.is_grad_enabled() or any(m.device.type != "cpu" for m in maps):
+            return False
+        # It pools in float32, as torchvision does for float32 maps and under CPU autocast (its
+        # rule casts them); other dtypes without autocast keep torchvision's path.
+        return torch.is_autocast_enabled("cpu") or all(m.dtype == torch.float32 for m in maps)
 
     def _pool_with_backward_by_image(self, x: dict[str, Tensor], boxes: list[Tensor]) -> Tensor:
         """What MultiScaleRoIAlign computes, level by level as it does (its level of each box,

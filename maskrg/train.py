@@ -204,7 +204,8 @@ def _train(
         # Read on the CPU: set_rng_state takes only CPU tensors (a CUDA-mapped RNG state is
         # refused), and load_state_dict moves weights and optimizer state to the model's device.
         state = load_checkpoint(last_path, map_location="cpu")
-        if why := precision_change(state.get("precision"), precision, "maskrg.precision"):
+        saved = state.get("precision")
+        if why := precision_change(saved, precision, "maskrg.precision", "train-maskrg"):
             raise TrainingError(f"{last_path}: {why}")
         net.load_state_dict(state["model"])
         optimizer.load_state_dict(state["optimizer"])

@@ -139,7 +139,9 @@ class Learner:
 
 def check_resumed_precisions(saved: dict, current: dict, ckpt: Path) -> None:
     for key, resolved in current.items():
-        if resolved is not None and (why := precision_change(saved.get(key), resolved, key)):
+        if resolved is None:  # a score function that runs no network (a test's oracle)
+            continue
+        if why := precision_change(saved.get(key), resolved, key, "train-pushdqn"):
             raise PushDQNError(f"{ckpt}: {why}")
 
 

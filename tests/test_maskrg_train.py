@@ -142,7 +142,7 @@ def test_a_run_resumes_only_in_the_precision_it_began_with(maskrg_dataset, tmp_p
     last = tmp_path / "checkpoints" / "last.pt"
     assert load_checkpoint(last)["precision"] == "fp32"
     before = last.read_bytes()
-    with pytest.raises(TrainingError, match=r"--set maskrg\.precision=fp32"):
+    with pytest.raises(TrainingError, match=r"began in fp32.*pipelines run train-maskrg --force"):
         train_mod.train(maskrg_dataset, tmp_path, replace(TINY, precision="bf16"), seed=0, log=LOG)
     assert last.read_bytes() == before
 

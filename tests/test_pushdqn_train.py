@@ -100,10 +100,10 @@ def test_a_run_resumes_only_in_the_precisions_it_began_with(env, tmp_path):
             "pushdqn.scorer_precision": "fp32",
         }
         before = ckpt.read_bytes()
-        with pytest.raises(PushDQNError, match=r"--set pushdqn\.precision=fp32"):
+        with pytest.raises(PushDQNError, match=r"in bf16 here \(pushdqn\.precision;"):
             train(env, tmp_path, replace(CFG, precision="bf16"), seed=0, log=LOG)
         env.score_fn = _OracleIn("bf16")
-        with pytest.raises(PushDQNError, match=r"--set pushdqn\.scorer_precision=fp32"):
+        with pytest.raises(PushDQNError, match=r"in bf16 here \(pushdqn\.scorer_precision;"):
             train(env, tmp_path, CFG, seed=0, log=LOG)
         assert ckpt.read_bytes() == before
         env.score_fn = _OracleIn("fp32")
