@@ -44,9 +44,9 @@ def precision_change(saved: str | None, resolved: str, key: str, stage: str) -> 
     where = "a CPU with AMX or AVX-512-BF16" if saved == "bf16" else "a CPU without bf16 hardware"
     return (
         f"this run began in {saved} and would go on in {resolved} here ({key}; 'auto' picks bf16 "
-        f"only where the CPU runs it natively: on an AVX2-only EPYC a bf16 training step of the "
-        f"cpu preset took 132 s against 3.7 s in fp32). Continue it on {where}, or train anew "
-        f"here with `pipelines run {stage} --force` (this run's checkpoints are then discarded)"
+        "only where the CPU runs it natively, since emulated bf16 is many times slower than "
+        f"fp32). Continue it on {where}, or train anew here with `pipelines run {stage} --force` "
+        "(this run's checkpoints are then discarded)"
     )
 
 
