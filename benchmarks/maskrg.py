@@ -25,6 +25,7 @@ import argparse
 import json
 import statistics
 import time
+from collections.abc import Callable
 from dataclasses import replace
 
 import numpy as np
@@ -111,32 +112,63 @@ def time_inference(
     }
 
 
-# The ROI pooling of the scorer's path, step by step: torchvision's (RoIAlign converting the
-# maps itself, one thread), the maps converted once, and that with the boxes split over threads.
+# Variants of the scorer's path, timed image by image in a rotated order (drift on a shared
+# machine cancels), each a function that sets the model up. ROI pooling step by step:
+# torchvision's (RoIAlign converting the maps itself, one thread), the maps converted once, and
+# that with the boxes split over threads.
+def _pooling(converted: bool, threaded: bool) -> Callable[[torch.nn.Module], None]:
+    def setup(model: torch.nn.Module) -> None:
+        pool_from_float32_features(model, converted)
+        ThreadedRoIAlign.min_boxes_per_thread = _THREADED_MIN if threaded else 10**9
+
+    return setup
+
+
+_THREADED_MIN = ThreadedRoIAlign.min_boxes_per_thread
 POOLING_VARIANTS = {
-    "torchvision": (False, False),
-    "converted once": (True, False),
-    "today": (True, True),
+    "torchvision": _pooling(False, False),
+    "converted once": _pooling(True, False),
+    "today": _pooling(True, True),
 }
 
 
-def time_pooling(model, dataset: DepthCocoDataset, precision: str, images: int) -> dict:
-    """ms per image at the scorer's settings for each POOLING_VARIANTS entry, rotating their
-    order image by image (drift on a shared machine cancels); whether the masks are identical."""
+# The weights' and activations' memory layout: channels_last is oneDNN's fastest for bf16
+# convolutions (maskrg.inference); whether it is also the faster one in float32 depends on the
+# CPU (AVX2 only or AVX-512).
+def _layout(memory_format: torch.memory_format) -> Callable[[torch.nn.Module], None]:
+    def setup(model: torch.nn.Module) -> None:
+        model.to(memory_format=memory_format)
+
+    return setup
+
+
+LAYOUT_VARIANTS = {
+    "channels_last": _layout(torch.channels_last),
+    "contiguous": _layout(torch.contiguous_format),
+}
+
+
+def time_variants(
+    model,
+    dataset: DepthCocoDataset,
+    precision: str,
+    images: int,
+    variants: dict[str, Callable[[torch.nn.Module], None]],
+) -> dict:
+    """ms per image at the scorer's settings (masks cut at the table) for each variant, their
+    order rotated image by image; whether every variant's masks are identical."""
     device = torch.device("cpu")
     prepare_for_inference(model, device)
-    names = list(POOLING_VARIANTS)
+    names = list(variants)
     times: dict[str, list[float]] = {name: [] for name in names}
     identical = True
-    threaded_min = ThreadedRoIAlign.min_boxes_per_thread
     try:
         for i in range(images + 1):
             depth = dataset.depth_m(i % len(dataset))
             masks = {}
-            for name in names[i % 3 :] + names[: i % 3]:
-                converted, threaded = POOLING_VARIANTS[name]
-                pool_from_float32_features(model, converted)
-                ThreadedRoIAlign.min_boxes_per_thread = threaded_min if threaded else 10**9
+            shift = i % len(names)
+            for name in names[shift:] + names[:shift]:
+                variants[name](model)
                 pred, ms = timed_predict_depth(
                     model, dataset.preprocessing, depth, device, precision, FOREGROUND_MIN_HEIGHT_M
                 )
@@ -145,8 +177,8 @@ def time_pooling(model, dataset: DepthCocoDataset, precision: str, images: int) 
                     times[name].append(ms)
             identical &= all(np.array_equal(masks[names[0]], m) for m in masks.values())
     finally:
-        ThreadedRoIAlign.min_boxes_per_thread = threaded_min
-        pool_from_float32_features(model, True)
+        ThreadedRoIAlign.min_boxes_per_thread = _THREADED_MIN
+        prepare_for_inference(model, device)
     return {
         "ms_median": {name: statistics.median(t) for name, t in times.items()},
         "ms_mean": {name: statistics.mean(t) for name, t in times.items()},
@@ -273,9 +305,13 @@ def main() -> None:
             )
         set_score_threshold(model, 0.8)
         set_test_proposals(model, 300, 300)
-        rows["scorer settings, ROI pooling step by step"] = time_pooling(
-            model, ckpt_set, args.precisions[-1], args.infer_images * 2
+        rows["scorer settings, ROI pooling step by step"] = time_variants(
+            model, ckpt_set, args.precisions[-1], args.infer_images * 2, POOLING_VARIANTS
         )
+        for precision in args.precisions:
+            rows[f"scorer settings, memory layout {precision}"] = time_variants(
+                model, ckpt_set, precision, args.infer_images * 2, LAYOUT_VARIANTS
+            )
         report["trained_inference"] = {
             "checkpoint": str(args.checkpoint),
             "model_config": meta["model_config"],

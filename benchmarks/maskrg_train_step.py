@@ -1,7 +1,7 @@
 """Mask-RG training-step speed of a preset, and where a step's time goes.
 
     .venv/bin/python benchmarks/maskrg_train_step.py --dataset DIR [--preset cpu]
-        [--iterations 12] [--profile] [--model-set KEY=VALUE ...]
+        [--iterations 12] [--profile] [--model-set KEY=VALUE ...] [--precisions fp32 bf16]
         [--out benchmarks/results/maskrg_train_step.json]
 
 Times the preset's training step (its model, crops, input encoding, batch, and the precision
@@ -15,8 +15,10 @@ bit-identical (tests/test_maskrg_model.py), so they do exactly the same work; th
 step by step, in turn first, so a machine's drift falls on both. `--model-set` (maskrg.model
 keys, e.g. fpn_channels=128) adds a third network, the preset's with those keys changed and the
 by-image backward, timed in the same rotation: another network, so only its speed compares.
-`--profile` adds, for each network, the operators that take most of one step and the
-convolutions by input shape.
+`--precisions` times every network in each precision given instead (`auto`'s choice is
+bf16 wherever oneDNN supports it: whether that is the faster one differs between CPUs), each
+network and precision from the same weights, in the same rotation. `--profile` adds, for each
+network, the operators that take most of one step and the convolutions by input shape.
 Nothing is asserted; the figures go into the README.
 """
 
@@ -110,6 +112,10 @@ def main() -> None:
         "--model-set", action="append", default=[], metavar="KEY=VALUE",
         help="a maskrg.model key of a third network (JSON value), e.g. fpn_channels=128",
     )  # fmt: skip
+    parser.add_argument(
+        "--precisions", nargs="+", choices=("fp32", "bf16"), default=None,
+        help="precisions to time each network in (default: the one the preset resolves to)",
+    )  # fmt: skip
     parser.add_argument("--out", type=Path, default=None, help="also write the JSON here")
     args = parser.parse_args()
 
@@ -122,18 +128,23 @@ def main() -> None:
     data = DepthCocoDataset(args.dataset, "train", prep, augment, 0, 64, cfg.train_crop_px)
     native = max(data.images[0]["height"], data.images[0]["width"])
     torch.set_num_threads(cfg.threads or torch.get_num_threads())
-    precision = resolve_precision(cfg.precision, torch.device("cpu"))
+    resolved = resolve_precision(cfg.precision, torch.device("cpu"))
+    precisions = args.precisions or [resolved]
     overrides = {k: json.loads(v) for k, _, v in (item.partition("=") for item in args.model_set)}
-    variants = dict(VARIANTS)
+    rules = dict(VARIANTS)
     models = {name: cfg.model for name in VARIANTS}
     if overrides:
         name = ", ".join(args.model_set)
-        variants[name], models[name] = BY_IMAGE, dataclasses.replace(cfg.model, **overrides)
-    nets, optimizers = {}, {}
-    for name, model_cfg in models.items():
-        torch.manual_seed(0)
-        nets[name] = build_model(model_cfg, native).train()
-        optimizers[name] = torch.optim.SGD(nets[name].parameters(), lr=1e-3, momentum=0.9)
+        rules[name], models[name] = BY_IMAGE, dataclasses.replace(cfg.model, **overrides)
+    # One network per (variant, precision), named "<variant>" when one precision is timed.
+    variants, variant_precision, nets, optimizers = {}, {}, {}, {}
+    for base, model_cfg in models.items():
+        for precision in precisions:
+            name = base if len(precisions) == 1 else f"{base} {precision}"
+            variants[name], variant_precision[name] = rules[base], precision
+            torch.manual_seed(0)
+            nets[name] = build_model(model_cfg, native).train()
+            optimizers[name] = torch.optim.SGD(nets[name].parameters(), lr=1e-3, momentum=0.9)
 
     def batch(i: int):
         n = cfg.batch_size
@@ -146,14 +157,15 @@ def main() -> None:
         b = batch(i)
         for name in names:
             ThreadedRoIAlign._backward_by_image = variants[name]
-            seconds = step(nets[name], optimizers[name], b, precision)
+            seconds = step(nets[name], optimizers[name], b, variant_precision[name])
             if i:
                 times[name].append(seconds)
     report = {
         "machine": machine(),
         "torch_threads": torch.get_num_threads(),
         "preset": args.preset,
-        "precision": precision,
+        "precision": resolved,
+        "precisions": variant_precision,
         "batch": cfg.batch_size,
         "train_crop_px": cfg.train_crop_px,
         "dataset": str(args.dataset),
@@ -168,7 +180,7 @@ def main() -> None:
         for name, rule in variants.items():
             ThreadedRoIAlign._backward_by_image = rule
             report["profiles"][name] = profile_step(
-                nets[name], optimizers[name], batch(0), precision
+                nets[name], optimizers[name], batch(0), variant_precision[name]
             )
     ThreadedRoIAlign._backward_by_image = BY_IMAGE
     for name, seconds in report["s_per_iter_median"].items():
