@@ -46,7 +46,9 @@ def _push_stats(rows: list[dict]) -> dict:
 def changing_push_delta_m(rows: list[dict]) -> dict:
     """dM of the pushes that changed the scene, greedy against exploratory, over all `rows`:
     count, mean, its standard error and the share above 0 (does the network raise M more than
-    its exploration does?)."""
+    its exploration does?), and the spread (standard deviation, quartiles): against Eq. 2's
+    -0.5 for a push that changes nothing, it says whether the reward is more than the change
+    signal."""
     out = {}
     for kind, explored in (("greedy", False), ("explored", True)):
         d = np.array(
@@ -62,6 +64,8 @@ def changing_push_delta_m(rows: list[dict]) -> dict:
             "mean": float(d.mean()) if len(d) else None,
             "standard_error": float(d.std(ddof=1) / np.sqrt(len(d))) if len(d) > 1 else None,
             "share_positive": float((d > 0).mean()) if len(d) else None,
+            "std": float(d.std(ddof=1)) if len(d) > 1 else None,
+            "quartiles": [float(q) for q in np.percentile(d, [25, 50, 75])] if len(d) else None,
         }
     return out
 

@@ -144,7 +144,12 @@ def test_changing_pushes_compare_greedy_and_explored_dm():
         "mean": pytest.approx(0.05),
         "standard_error": None,
         "share_positive": 1.0,
+        "std": None,
+        "quartiles": [pytest.approx(0.05)] * 3,
     }
     assert d["explored"]["pushes"] == 2 and d["explored"]["mean"] == pytest.approx(0.025)
     assert d["explored"]["standard_error"] == pytest.approx(0.075)  # sd 0.106 over 2 pushes
     assert d["explored"]["share_positive"] == 0.5
+    assert d["explored"]["std"] == pytest.approx(0.15 / 2**0.5)
+    # numpy's linear percentiles of (-0.05, +0.1): a quarter, a half and three quarters along.
+    assert d["explored"]["quartiles"] == pytest.approx([-0.0125, 0.025, 0.0625])
