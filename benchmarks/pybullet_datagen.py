@@ -299,13 +299,18 @@ def run_toolkit(objects_dir: Path, cfg: DatagenConfig, out: Path) -> dict:
 
 
 def main() -> None:
-    import pybullet
-
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scenes", type=int, default=20)
     parser.add_argument("--image-size", type=int, default=1024)
     parser.add_argument("--out", type=Path, default=None, help="also write the JSON here")
     args = parser.parse_args()
+    try:
+        import pybullet
+    except ModuleNotFoundError:
+        raise SystemExit(
+            "this benchmark compares against PyBullet, which the toolkit does not install: "
+            "`pip install pybullet==3.2.7` first"
+        ) from None
 
     cfg = config_mod.load_config("paper", overrides=["datagen.objects=parts"])
     plan = runner.run_stage(STAGES, cfg, "objects", echo=lambda _: None)

@@ -38,7 +38,7 @@ class Config:
     """Root config: global keys plus one section per stage family."""
 
     seed: int = field(
-        default=0, metadata={"help": "master seed; scene i uses SeedSequence([seed, i])"}
+        default=0, metadata={"help": "master seed; scene i uses SeedSequence([seed, i, attempt])"}
     )
     run_root: str = field(default="data/runs", metadata={"help": "where stage outputs live"})
     cache_root: str = field(default="data/cache", metadata={"help": "content-addressed caches"})

@@ -131,7 +131,7 @@ def eval_figures(run_dir: Path) -> dict:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=ROOT / "gpu_check.json")
-    parser.add_argument("--scenes", type=int, default=None, help="dataset size (400; 80 % train)")
+    parser.add_argument("--scenes", type=int, default=None, help="dataset size (400; 80 %% train)")
     parser.add_argument(
         "--epochs", type=int, default=None, help="5: 400 scenes make 320 iterations"
     )
