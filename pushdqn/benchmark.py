@@ -16,7 +16,8 @@ The parts, one job each:
     pushdqn.metrics, pushdqn.report, pushdqn.play   statistics, table and figures, recordings
 
 Run folder:
-    benchmark.json     what the episodes depend on (resuming with other values is refused)
+    benchmark.json     what the episodes depend on (resuming with other values is refused;
+                       policies may be added)
     episodes/<policy>/<task>_cond<C>/ep<NNN>.json  one record per episode run
     episodes.jsonl     every episode counted (copies of a deterministic policy's episodes included)
     summary.json       pushdqn.metrics.summarize of them
@@ -39,7 +40,7 @@ from pushdqn.errors import BenchmarkError
 from pushdqn.eval_config import PushDQNEvalConfig, parse_cell
 from pushdqn.eval_plan import plan
 from pushdqn.eval_policies import NO_REPEAT_RULE, PolicySpec
-from pushdqn.eval_records import check_identity, collect, write_json
+from pushdqn.eval_records import POLICIES, check_identity, collect, write_json
 from pushdqn.eval_workers import MakeEnv, run_jobs
 
 
@@ -149,14 +150,15 @@ def run_benchmark(
         device=cfg.device,
     )
     # What the episodes depend on; resuming into a folder made with other values is refused.
-    speed_only = {"workers", "threads", "recordings", "ceiling"}
+    # The policies are checked one by one (a folder may gain policies), so not as a list.
+    not_shared = {"workers", "threads", "recordings", "ceiling", "policies"}
     identity = {
-        "pushdqn_eval": {k: v for k, v in dataclasses.asdict(cfg).items() if k not in speed_only},
+        "pushdqn_eval": {k: v for k, v in dataclasses.asdict(cfg).items() if k not in not_shared},
         "datagen": generation_settings(config.datagen),
         "camera_px": config.pushdqn.camera_px,
         "scorer_sha256": file_sha256(Path(scorer_checkpoint)),
-        "policies": {p.slug: file_sha256(p.checkpoint) if p.checkpoint else None for p in policies},
-        **({"no_repeat_rule": NO_REPEAT_RULE} if any(p.no_repeat for p in policies) else {}),
+        POLICIES: {p.slug: file_sha256(p.checkpoint) if p.checkpoint else None for p in policies},
+        "no_repeat_rule": NO_REPEAT_RULE,
         "heaps": heap_input_hashes(cfg),
         "objects": {name: Path(d).name for name, d in sorted(objects_dirs.items())},
     }

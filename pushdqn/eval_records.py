@@ -3,7 +3,9 @@ identity of the benchmark whose episodes the folder holds.
 
 A record is written last and atomically, so a record that reads back means a finished episode;
 one that does not (missing, or cut short) is run again. Resuming into a folder whose identity
-differs is refused: it would mix two benchmarks' episodes in one table.
+differs is refused: it would mix two benchmarks' episodes in one table. Policies are the one
+part that may grow: a policy added to the list runs only its own episodes beside the ones there
+(the baselines of Table I run once while trained networks come and go).
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ from pushdqn.errors import BenchmarkError
 from pushdqn.eval_plan import Copies, Job
 
 IDENTITY_FILE = "benchmark.json"
+POLICIES = "policies"  # in the identity: policy slug -> its checkpoint's sha256 (None: none)
 
 
 def write_json(path: Path, obj: Any) -> None:
@@ -57,7 +60,8 @@ def collect(jobs: list[Job], copies: Copies, out_dir: Path) -> list[dict]:
 
 def check_identity(out_dir: Path, identity: Mapping[str, Any]) -> None:
     """Write out_dir/benchmark.json, or check that the episodes already there were made with the
-    same scorer, policies, heaps and settings (resuming would otherwise mix two benchmarks)."""
+    same scorer, heaps and settings (resuming would otherwise mix two benchmarks) and that each
+    policy already there has the same checkpoint; new policies are added to the file."""
     path = Path(out_dir) / IDENTITY_FILE
     plain = json.loads(json.dumps(identity, default=str))
     before = read_record(path)
@@ -70,9 +74,20 @@ def check_identity(out_dir: Path, identity: Mapping[str, Any]) -> None:
     if before is None or not has_episodes:  # nothing made yet that another identity could mix
         write_json(path, plain)
         return
-    changed = sorted(k for k in plain.keys() | before.keys() if plain.get(k) != before.get(k))
+    keys = (plain.keys() | before.keys()) - {POLICIES}
+    changed = sorted(k for k in keys if plain.get(k) != before.get(k))
     if changed:
         raise BenchmarkError(
             f"{out_dir} holds episodes of another benchmark (different {', '.join(changed)}); "
             "resuming would mix the two. Use another --out, or delete the folder to start over"
         )
+    old, new = before.get(POLICIES, {}), plain.get(POLICIES, {})
+    retrained = sorted(slug for slug in old.keys() & new.keys() if old[slug] != new[slug])
+    if retrained:
+        raise BenchmarkError(
+            f"{out_dir} holds episodes of {', '.join(retrained)} made with another checkpoint; "
+            "resuming would mix the two networks. Use another --out, or delete "
+            f"{Path(out_dir) / 'episodes'}/<policy> to run that policy again"
+        )
+    if new.keys() - old.keys():
+        write_json(path, {**plain, POLICIES: {**old, **new}})

@@ -425,6 +425,14 @@ def test_the_cli_evaluates_a_policy_with_a_real_scorer_and_resumes(heaps_dir, tm
     assert (out / "episodes.jsonl").read_text() == first
     assert {f.name: f.stat().st_mtime_ns for f in (layouts / "depth").iterdir()} == made
     assert cli.main([*argv, "--set", "seed=5"]) == cli.EXIT_EXPECTED_ERROR  # another benchmark
+    # A policy added later runs only its own episodes; random's stay as they were.
+    random_made = {f: f.stat().st_mtime_ns for f in (out / "episodes" / "random").rglob("*.json")}
+    assert cli.main([*argv, "--policy", "heuristic"]) == 0
+    assert {f: f.stat().st_mtime_ns for f in (out / "episodes" / "random").rglob("*.json")} == (
+        random_made
+    )
+    assert len(list((out / "episodes" / "heuristic").rglob("*.json"))) == 2
+    assert "| Heuristic (highest point) |" in (out / "table1.md").read_text()
 
 
 def _scene_objects(scene_file: Path) -> list[dict]:

@@ -256,3 +256,20 @@ def test_a_folder_without_episodes_takes_a_new_identity_and_one_with_episodes_re
     check_identity(tmp_path, {"seed": 1})
     with pytest.raises(BenchmarkError, match="another benchmark"):
         check_identity(tmp_path, {"seed": 2})
+
+
+def test_a_benchmark_folder_gains_policies_but_refuses_a_retrained_one(tmp_path):
+    from pushdqn.errors import BenchmarkError
+    from pushdqn.eval_records import IDENTITY_FILE, check_identity
+
+    check_identity(tmp_path, {"seed": 0, "policies": {"heuristic": None, "dqn-m1": "aa"}})
+    (tmp_path / "episodes").mkdir()
+    # M2 trained later joins the baselines' folder; the file then names all three.
+    check_identity(tmp_path, {"seed": 0, "policies": {"heuristic": None, "dqn-m2": "bb"}})
+    written = json.loads((tmp_path / IDENTITY_FILE).read_text())
+    assert written["policies"] == {"heuristic": None, "dqn-m1": "aa", "dqn-m2": "bb"}
+    with pytest.raises(BenchmarkError, match="dqn-m1 made with another checkpoint"):
+        check_identity(tmp_path, {"seed": 0, "policies": {"dqn-m1": "cc"}})
+    with pytest.raises(BenchmarkError, match="different seed"):
+        check_identity(tmp_path, {"seed": 1, "policies": {"dqn-m3": "dd"}})
+    assert json.loads((tmp_path / IDENTITY_FILE).read_text()) == written
