@@ -59,12 +59,13 @@ def changing_push_delta_m(rows: list[dict]) -> dict:
             ],
             float,
         )
+        std = float(d.std(ddof=1)) if len(d) > 1 else None
         out[kind] = {
             "pushes": len(d),
             "mean": float(d.mean()) if len(d) else None,
-            "standard_error": float(d.std(ddof=1) / np.sqrt(len(d))) if len(d) > 1 else None,
+            "standard_error": std / len(d) ** 0.5 if std is not None else None,
             "share_positive": float((d > 0).mean()) if len(d) else None,
-            "std": float(d.std(ddof=1)) if len(d) > 1 else None,
+            "std": std,
             "quartiles": [float(q) for q in np.percentile(d, [25, 50, 75])] if len(d) else None,
         }
     return out
