@@ -195,6 +195,57 @@ def learning_summary(iterations: list[dict], episodes: list[dict], window: int =
     }
 
 
+def short_run_digest(iterations: list[dict], episodes: list[dict]) -> dict:
+    """What a short training run says about its settings, comparable across reward variants
+    (nothing here depends on the reward's scale): the greedy pushes that changed the scene (dM:
+    count, mean, standard error, share above 0), the share of greedy pushes that changed nothing,
+    the successes, and for the episodes that ended in the second half of the span their gain of
+    M (after the last push minus before the first; mean and standard error) and final M."""
+    last = max((r["iteration"] for r in iterations), default=0)
+    greedy = [r for r in iterations if not r["explored"]]
+    scores = episode_scores(iterations)
+    late = [scores[e["episode"]] for e in episodes if e["iteration"] > last / 2]
+    gains = np.array([s["final_m"] - s["initial_m"] for s in late], float)
+    dm = changing_push_delta_m(iterations)["greedy"]
+    return {
+        "iterations": last,
+        "episodes": len(episodes),
+        "successes": sum(bool(e["success"]) for e in episodes),
+        "greedy_no_change_rate": _mean([0.0 if _changed(r) else 1.0 for r in greedy]),
+        "greedy_changing_delta_m": {
+            k: dm[k] for k in ("pushes", "mean", "standard_error", "share_positive")
+        },
+        "second_half_episodes": len(late),
+        "second_half_gain_m": _mean(list(gains)),
+        "second_half_gain_m_standard_error": (
+            float(gains.std(ddof=1) / len(gains) ** 0.5) if len(gains) > 1 else None
+        ),
+        "second_half_final_m": _mean([s["final_m"] for s in late]),
+    }
+
+
+def digest_difference(base: dict, other: dict) -> dict:
+    """`other` minus `base` for the two means of `short_run_digest` that carry a standard error,
+    with the standard error of the difference (independent runs): a difference within about two
+    of them is not one these runs can tell."""
+
+    def diff(mean_of, se_of) -> dict:
+        m0, m1, s0, s1 = mean_of(base), mean_of(other), se_of(base), se_of(other)
+        if None in (m0, m1, s0, s1):
+            return {"difference": None, "standard_error": None}
+        return {"difference": m1 - m0, "standard_error": (s0**2 + s1**2) ** 0.5}
+
+    return {
+        "greedy_changing_delta_m": diff(
+            lambda d: d["greedy_changing_delta_m"]["mean"],
+            lambda d: d["greedy_changing_delta_m"]["standard_error"],
+        ),
+        "second_half_gain_m": diff(
+            lambda d: d["second_half_gain_m"], lambda d: d["second_half_gain_m_standard_error"]
+        ),
+    }
+
+
 def plot_learning(summary: dict, path: Path) -> None:
     """Two panels over training: the share of pushes that changed nothing and the mean change
     of M per push, greedy against exploratory."""

@@ -153,3 +153,34 @@ def test_changing_pushes_compare_greedy_and_explored_dm():
     assert d["explored"]["std"] == pytest.approx(0.15 / 2**0.5)
     # numpy's linear percentiles of (-0.05, +0.1): a quarter, a half and three quarters along.
     assert d["explored"]["quartiles"] == pytest.approx([-0.0125, 0.025, 0.0625])
+
+
+def test_short_run_digest_of_hand_made_logs():
+    from pushdqn.learning import short_run_digest
+
+    d = short_run_digest(*logs())
+    assert (d["iterations"], d["episodes"], d["successes"]) == (5, 2, 1)
+    assert d["greedy_no_change_rate"] == pytest.approx(2 / 3)  # iterations 1 and 4 of 1, 3, 4
+    assert d["greedy_changing_delta_m"]["pushes"] == 1
+    assert d["greedy_changing_delta_m"]["mean"] == pytest.approx(0.05)
+    # Both episodes end after iteration 2.5; their gains are +0.15 and -0.05.
+    assert d["second_half_episodes"] == 2
+    assert d["second_half_gain_m"] == pytest.approx(0.05)
+    assert d["second_half_gain_m_standard_error"] == pytest.approx(0.1)
+    assert d["second_half_final_m"] == pytest.approx(0.125)
+
+
+def test_digest_difference_adds_the_standard_errors_in_quadrature():
+    from pushdqn.learning import digest_difference
+
+    def digest(dm, dm_se, gain, gain_se):
+        return {
+            "greedy_changing_delta_m": {"mean": dm, "standard_error": dm_se},
+            "second_half_gain_m": gain,
+            "second_half_gain_m_standard_error": gain_se,
+        }
+
+    out = digest_difference(digest(0.01, 0.003, 0.2, None), digest(0.02, 0.004, 0.3, 0.05))
+    assert out["greedy_changing_delta_m"]["difference"] == pytest.approx(0.01)
+    assert out["greedy_changing_delta_m"]["standard_error"] == pytest.approx(0.005)
+    assert out["second_half_gain_m"] == {"difference": None, "standard_error": None}
