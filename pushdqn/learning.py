@@ -16,6 +16,7 @@ above t are left out, as such a run would have skipped them.
 
 from __future__ import annotations
 
+from itertools import pairwise
 from pathlib import Path
 
 import numpy as np
@@ -69,6 +70,62 @@ def changing_push_delta_m(rows: list[dict]) -> dict:
             "quartiles": [float(q) for q in np.percentile(d, [25, 50, 75])] if len(d) else None,
         }
     return out
+
+
+CHANGED_CELLS_BINS = (300, 1000, 2000, 4000)
+
+
+def delta_m_sources(iterations: list[dict]) -> dict:
+    """Where the spread of dM comes from. Pushes that changed nothing (Eq. 2's test) still move
+    M: the scorer answers small moves and re-renders (`unchanged_std`). Consecutive pushes of an
+    episode: if M is a true value plus an error of its own per frame, dM_k and dM_k+1 share that
+    frame's error with opposite signs and their correlation is -noise / var(dM), so -2 times it
+    estimates the share of var(dM) that is frame error rather than a change of the true M
+    (`frame_error_share`, clipped to [0, 1]; it assumes the true changes of consecutive pushes
+    are uncorrelated). And dM of the changing pushes by how many heightmap cells moved."""
+    delta = {r["iteration"]: r["score_after"] - r["score_before"] for r in iterations}
+    by_episode: dict[int, list[dict]] = {}
+    for r in sorted(iterations, key=lambda r: r["iteration"]):
+        by_episode.setdefault(r["episode"], []).append(r)
+    pairs = np.array(
+        [
+            (delta[a["iteration"]], delta[b["iteration"]])
+            for rows in by_episode.values()
+            for a, b in pairwise(rows)
+        ],
+        float,
+    ).reshape(-1, 2)
+    rho = float(np.corrcoef(pairs.T)[0, 1]) if len(pairs) > 2 else None
+    unchanged = np.array([delta[r["iteration"]] for r in iterations if not _changed(r)], float)
+    changing = [r for r in iterations if _changed(r) and "changed_pixels" in r]
+    edges = (*CHANGED_CELLS_BINS, None)
+    bins = []
+    for lo, hi in pairwise(edges):
+        d = np.array(
+            [
+                delta[r["iteration"]]
+                for r in changing
+                if r["changed_pixels"] > lo and (hi is None or r["changed_pixels"] <= hi)
+            ],
+            float,
+        )
+        bins.append(
+            {
+                "changed_cells": [lo, hi],
+                "pushes": len(d),
+                "mean": float(d.mean()) if len(d) else None,
+                "std": float(d.std(ddof=1)) if len(d) > 1 else None,
+                "share_positive": float((d > 0).mean()) if len(d) else None,
+            }
+        )
+    return {
+        "unchanged_pushes": len(unchanged),
+        "unchanged_std": float(unchanged.std(ddof=1)) if len(unchanged) > 1 else None,
+        "consecutive_pairs": len(pairs),
+        "consecutive_correlation": rho,
+        "frame_error_share": min(1.0, max(0.0, -2 * rho)) if rho is not None else None,
+        "by_changed_cells": bins,
+    }
 
 
 LOWER_THRESHOLDS = (0.3, 0.4, 0.5, 0.6)
@@ -188,6 +245,7 @@ def learning_summary(iterations: list[dict], episodes: list[dict], window: int =
             for t, v in lower.items()
         },
         "changing_push_delta_m": changing_push_delta_m(iterations),
+        "delta_m_sources": delta_m_sources(iterations),
         "fig3_change": failure_rate_change(failures, last),
         "lower_threshold_fig3_change": {
             f"{t:g}": failure_rate_change(v, last) for t, v in lower.items()

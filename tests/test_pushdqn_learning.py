@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
 from pushdqn.learning import learning_summary, plot_learning
@@ -184,3 +185,27 @@ def test_digest_difference_adds_the_standard_errors_in_quadrature():
     assert out["greedy_changing_delta_m"]["difference"] == pytest.approx(0.01)
     assert out["greedy_changing_delta_m"]["standard_error"] == pytest.approx(0.005)
     assert out["second_half_gain_m"] == {"difference": None, "standard_error": None}
+
+
+def test_delta_m_sources_finds_frame_error_that_alternates():
+    from pushdqn.learning import delta_m_sources
+
+    # One episode whose M swings 0.5, 0.6, 0.5, 0.6, 0.5: every dM is undone by the next, as a
+    # per-frame error would do (correlation -1: all of dM's spread is frame error).
+    ms = [0.5, 0.6, 0.5, 0.6, 0.5]
+    cells = [500, 1500, 2500, 5000]
+    rows = [
+        {**_it(i + 1, False, 0.0, ms[i], ms[i + 1]), "change": True, "changed_pixels": c}
+        for i, c in enumerate(cells)
+    ]
+    rows.append({**_it(5, False, -0.5, 0.5, 0.52, ep=1), "change": False, "changed_pixels": 10})
+    rows.append({**_it(6, False, -0.5, 0.52, 0.50, ep=1), "change": False, "changed_pixels": 0})
+    s = delta_m_sources(rows)
+    assert s["consecutive_pairs"] == 4  # 3 in episode 0, 1 in episode 1, none across
+    assert s["unchanged_pushes"] == 2
+    assert s["unchanged_std"] == pytest.approx(np.std([0.02, -0.02], ddof=1))
+    assert [b["pushes"] for b in s["by_changed_cells"]] == [1, 1, 1, 1]
+    assert [b["changed_cells"] for b in s["by_changed_cells"]][-1] == [4000, None]
+    assert s["by_changed_cells"][1]["mean"] == pytest.approx(-0.1)
+    assert s["consecutive_correlation"] == pytest.approx(-1.0)
+    assert s["frame_error_share"] == 1.0
