@@ -20,14 +20,22 @@ from common.files import write_text_atomic
 from pushdqn.config import CONDITIONS
 from pushdqn.eval_config import parse_cell
 
-# The paper's own Table I figures that are in our notes: Task 1, Condition 2 only. The other
-# cells' figures are not in our notes; the table says so rather than guessing.
+# The paper's Table I (average pushes per episode, success %), every cell it ran; M1 was trained
+# at Condition 1, M2 at Condition 3 (design.md, section 10).
+_PAPER = {
+    "task1:1": ((27.83, 30.0), (26.55, 31.0), (15.48, 91.3), (13.37, 95.0)),
+    "task1:2": ((29.48, 6.5), (29.85, 4.9), (25.57, 52.4), (23.5, 75.0)),
+    "task1:3": ((30.0, 0.0), (30.0, 0.0), (28.88, 16.7), (27.77, 37.2)),
+    "task2:2": ((15.83, 85.7), (15.6, 85.0), (11.02, 96.2), (9.33, 96.8)),
+}
 PAPER_TABLE1: dict[str, list[dict]] = {
-    "task1:2": [
-        {"method": "Heuristic", "success_pct": 6.5, "avg_pushes": None},
-        {"method": "VPG", "success_pct": 4.9, "avg_pushes": None},
-        {"method": "Push-to-See", "success_pct": 75.0, "avg_pushes": 23.5},
+    cell: [
+        {"method": method, "success_pct": success, "avg_pushes": pushes}
+        for method, (pushes, success) in zip(
+            ("Heuristic", "VPG", "Push-to-See M1", "Push-to-See M2"), figures, strict=True
+        )
     ]
+    for cell, figures in _PAPER.items()
 }
 
 DASH = "—"
@@ -109,11 +117,11 @@ def render_table_md(summary: dict) -> str:
             )
         for row in PAPER_TABLE1.get(cell, []):
             lines.append(
-                f"| {row['method']} (paper) | {_fmt(row['avg_pushes'])} "
+                f"| {row['method']} (paper) | {_fmt(row['avg_pushes'], 2)} "
                 f"| {_fmt(row['success_pct'])} | {DASH} | {DASH} | {DASH} | {DASH} |"
             )
         if cell not in PAPER_TABLE1:
-            lines += ["", "The paper's figures for this cell are not in our notes."]
+            lines += ["", "The paper did not run this cell."]
         lines += _ceiling_lines(summary.get("ceilings", {}).get(cell))
         lines += _sweep_lines(summary["cells"][cell])
     return "\n".join(lines) + "\n"

@@ -70,10 +70,10 @@ def summary() -> dict:
         # Wilson(1, n=1) = [20.7 %, 100 %]
         record("dqn", "Push-DQN (ours)", "task1:2", 0, True, [0.3, 0.9], source_episode=0),
         record("dqn", "Push-DQN (ours)", "task1:2", 1, True, [0.3, 0.9], source_episode=0),
-        # random, task2:2: success with 0 pushes, failure -> (0 + 3) / 2 = 1.5; 50 %,
-        # Wilson(0.5, n=2) = [9.5 %, 90.5 %]
-        record("random", "Random", "task2:2", 0, True, [0.9]),
-        record("random", "Random", "task2:2", 1, False, [0.1, 0.1, 0.2, 0.2]),
+        # random, task2:1 (a cell the paper did not run): success with 0 pushes, failure ->
+        # (0 + 3) / 2 = 1.5; 50 %, Wilson(0.5, n=2) = [9.5 %, 90.5 %]
+        record("random", "Random", "task2:1", 0, True, [0.9]),
+        record("random", "Random", "task2:1", 1, False, [0.1, 0.1, 0.2, 0.2]),
     ]
     return summarize(recs)
 
@@ -97,22 +97,23 @@ def test_render_table_md_rows_and_numbers():
     )
     assert lines.count(header) == 2
     t1 = lines.index("## Task 1, Condition 2 (mask threshold 0.85, success 0.85)")
-    t2 = lines.index("## Task 2, Condition 2 (mask threshold 0.85, success 0.85)")
+    t2 = lines.index("## Task 2, Condition 1 (mask threshold 0.80, success 0.85)")
     assert t1 < t2
     # Final mAR@.85 and FN (carried forward to push 3): heuristic (0.9 + 0.3 + 0.9) / 3 and
     # (1 + 7 + 1) / 3; dqn 0.9 and 1; random (0.9 + 0.2) / 2 and (1 + 8) / 2.
-    assert lines[t1 + 4 : t1 + 9] == [
+    assert lines[t1 + 4 : t1 + 10] == [
         "| Heuristic | 2.0 | 66.7 | [20.8, 93.9] | 0.700 | 3.0 | 3 (3) |",
         "| Push-DQN (ours) | 1.0 | 100.0 | [20.7, 100.0] | 0.900 | 1.0 | 2 (1) |",
-        "| Heuristic (paper) | — | 6.5 | — | — | — | — |",
-        "| VPG (paper) | — | 4.9 | — | — | — | — |",
-        "| Push-to-See (paper) | 23.5 | 75.0 | — | — | — | — |",
+        "| Heuristic (paper) | 29.48 | 6.5 | — | — | — | — |",
+        "| VPG (paper) | 29.85 | 4.9 | — | — | — | — |",
+        "| Push-to-See M1 (paper) | 25.57 | 52.4 | — | — | — | — |",
+        "| Push-to-See M2 (paper) | 23.50 | 75.0 | — | — | — | — |",
     ]
-    # The paper's figures for Task 2 are not in our notes: the table says so.
+    # The paper ran Task 2 under Condition 2 only: the table says so for Condition 1.
     assert lines[t2 + 4 : t2 + 7] == [
         "| Random | 1.5 | 50.0 | [9.5, 90.5] | 0.550 | 4.5 | 2 (2) |",
         "",
-        "The paper's figures for this cell are not in our notes.",
+        "The paper did not run this cell.",
     ]
     assert render_table_md(summary()) == md  # deterministic
 
@@ -125,7 +126,7 @@ def test_write_table_files_round_trip(tmp_path):
     assert (out / "table1.md").read_text("utf-8") == render_table_md(s)
     payload = json.loads((out / "table1.json").read_text("utf-8"))
     assert payload["paper"] == PAPER_TABLE1
-    assert list(payload["ours"]) == ["task1:2", "task2:2"]
+    assert list(payload["ours"]) == ["task1:2", "task2:1"]
     heur, dqn = payload["ours"]["task1:2"]
     assert (heur["policy"], heur["method"]) == ("heuristic", "Heuristic")
     assert heur["success_pct"] == pytest.approx(200 / 3)
@@ -151,8 +152,8 @@ def test_plot_curves_writes_fig5_and_fig6(tmp_path):
     assert [p.name for p in paths] == [
         "fig5_task1_cond2.png",
         "fig6_task1_cond2.png",
-        "fig5_task2_cond2.png",
-        "fig6_task2_cond2.png",
+        "fig5_task2_cond1.png",
+        "fig6_task2_cond1.png",
     ]
     for p in paths:
         _check_png(p)
