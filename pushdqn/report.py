@@ -9,6 +9,7 @@ interrupted run never leaves a half-written table or figure.
 from __future__ import annotations
 
 import json
+import textwrap
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -281,10 +282,17 @@ def plot_strip(rows: list[tuple[str, list[StripFrame]]], path: Path, title: str)
     if not rows:
         raise ValueError("no rows to plot")
     n_cols = max(1, max(len(frames) for _, frames in rows))
+    # Long labels (a Push-DQN row names its condition, iterations and run) are wrapped to the
+    # row's height, and the figure widened on the left for their lines.
+    labels = [textwrap.fill(label, 24) for label, _ in rows]
+    label_lines = max(label.count("\n") + 1 for label in labels)
     fig, axes = subplots(
-        len(rows), n_cols, figsize=(2.2 * n_cols + 0.6, 2.4 * len(rows)), squeeze=False
+        len(rows),
+        n_cols,
+        figsize=(2.2 * n_cols + 0.4 + 0.16 * label_lines, 2.4 * len(rows)),
+        squeeze=False,
     )
-    for axes_row, (label, frames) in zip(axes, rows, strict=True):
+    for axes_row, label, (_, frames) in zip(axes, labels, rows, strict=True):
         for j, ax in enumerate(axes_row):
             ax.set_xticks([])
             ax.set_yticks([])
@@ -304,7 +312,7 @@ def plot_strip(rows: list[tuple[str, list[StripFrame]]], path: Path, title: str)
             rotation=90,
             ha="right",
             va="center",
-            fontsize=10,
+            fontsize=8,
         )
     fig.suptitle(title)
     save_figure(fig, path)
