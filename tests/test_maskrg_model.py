@@ -115,9 +115,14 @@ def test_inference_pools_boxes_on_every_thread_with_the_same_result(monkeypatch)
     model = prepare_for_inference(build_model(cfg, 96), torch.device("cpu"))
     image = torch.randn(3, 96, 96)
     pooled_on: list[int] = []
+    # A pool thread waits here for a second one: it passes only if two pool at once (the
+    # executor may otherwise hand both chunks to whichever of its threads is free first).
+    together = threading.Barrier(2, timeout=30)
 
     def spy(*args, **kwargs):
         pooled_on.append(threading.get_ident())
+        if threading.current_thread() is not threading.main_thread():
+            together.wait()
         return roi_align(*args, **kwargs)
 
     def run() -> dict:
@@ -136,7 +141,8 @@ def test_inference_pools_boxes_on_every_thread_with_the_same_result(monkeypatch)
         assert set(pooled_on) == {threading.get_ident()}
         monkeypatch.setattr(ThreadedRoIAlign, "min_boxes_per_thread", 16)
         out = run()
-        # The box head's 50 proposals on two pool threads (the mask head's few may stay here).
+        # The box head's 50 proposals on two pool threads at once (the barrier); the mask
+        # head's few may stay here.
         assert len(set(pooled_on) - {threading.get_ident()}) == 2
         model.train()
         with autocast(torch.device("cpu"), "bf16"):
