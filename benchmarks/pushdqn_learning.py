@@ -1,7 +1,8 @@
 """What a Push-DQN run learned: greedy against exploratory pushes per window of iterations, the
 episodes' success rate, the Fig. 3 failure-rate curve, and Fig. 3's test (the failure rate of
 the last 2,000 iterations against the first 2,000, with 95 % intervals: `fig3_change`, also at
-lower thresholds on M), from the run's logs. `--until N` reads only the first N iterations (to
+lower thresholds on M), from the run's logs, and the wall time it trained (`training_time`, from
+its stage log). `--until N` reads only the first N iterations (to
 compare runs over the same span) and then draws no figures.
 
     .venv/bin/python benchmarks/pushdqn_learning.py --run data/runs/train-pushdqn/<run>
@@ -29,6 +30,7 @@ from pushdqn.learning import (  # noqa: E402
     learning_summary,
     plot_learning,
     plot_lower_threshold_failures,
+    training_time,
 )
 from pushdqn.plots import plot_failure_rate  # noqa: E402
 from pushdqn.train import EPISODES_LOG, FAILURE_WINDOW, ITERATIONS_LOG  # noqa: E402
@@ -60,6 +62,9 @@ def main() -> None:
         "machine": machine(),
         **learning_summary(iterations, episodes, args.window),
     }
+    log = args.run / "log.txt"
+    if args.until is None and log.is_file():
+        summary["training_time"] = training_time(log.read_text("utf-8").splitlines())
     if args.until is not None:
         summary["until"] = args.until
     else:

@@ -16,6 +16,8 @@ above t are left out, as such a run would have skipped them.
 
 from __future__ import annotations
 
+import re
+from datetime import datetime
 from itertools import pairwise
 from pathlib import Path
 
@@ -301,6 +303,40 @@ def digest_difference(base: dict, other: dict) -> dict:
         "second_half_gain_m": diff(
             lambda d: d["second_half_gain_m"], lambda d: d["second_half_gain_m_standard_error"]
         ),
+    }
+
+
+# A stage log line: "<asctime> INFO <logger>: iteration N/T, ..." or "...: resuming ...".
+_LOG_TIME = "%Y-%m-%d %H:%M:%S,%f"
+_PROGRESS = re.compile(r": iteration (\d+)/\d+,")
+
+
+def training_time(log_lines: list[str]) -> dict:
+    """Wall time a run trained, from its stage log: per attempt (a start or a resume), the time
+    between its first and last progress line and the iterations between them. Pauses inside an
+    attempt count (a process stopped for a benchmark); the gaps between attempts do not, nor do
+    the iterations before an attempt's first progress line (up to one log interval each)."""
+    attempts: list[list[tuple[float, int]]] = [[]]
+    for line in log_lines:
+        if ": resuming train-pushdqn" in line and attempts[-1]:
+            attempts.append([])
+        match = _PROGRESS.search(line)
+        if match:
+            stamp = datetime.strptime(line[:23], _LOG_TIME).timestamp()
+            attempts[-1].append((stamp, int(match.group(1))))
+    spans = [
+        {"hours": (a[-1][0] - a[0][0]) / 3600, "iterations": a[-1][1] - a[0][1]}
+        for a in attempts
+        if len(a) >= 2
+    ]
+    hours = sum(s["hours"] for s in spans)
+    timed = sum(s["iterations"] for s in spans)
+    return {
+        "attempts": len([a for a in attempts if a]),
+        "hours": hours,
+        "iterations_timed": timed,
+        "iterations_per_h": timed / hours if hours > 0 else None,
+        "per_attempt": spans,
     }
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pushdqn.learning import learning_summary, plot_learning
+from pushdqn.learning import learning_summary, plot_learning, training_time
 
 
 def _it(i: int, explored: bool, reward: float, before: float, after: float, ep: int = 0) -> dict:
@@ -209,3 +209,26 @@ def test_delta_m_sources_finds_frame_error_that_alternates():
     assert s["by_changed_cells"][1]["mean"] == pytest.approx(-0.1)
     assert s["consecutive_correlation"] == pytest.approx(-1.0)
     assert s["frame_error_share"] == 1.0
+
+
+def test_training_time_sums_each_attempt_and_skips_the_gaps_between_them():
+    stage = "INFO pipelines.stage.train-pushdqn"
+    lines = [
+        f"2026-12-21 10:00:00,000 {stage}: iteration 50/1000, episode 1, loss 0.1",
+        f"2026-12-21 10:30:00,500 {stage}: iteration 100/1000, episode 2, loss 0.1",
+        f"2026-12-21 11:00:00,000 {stage}: iteration 150/1000, episode 3, loss 0.1",
+        # The machine sat idle for a day; the run resumed from its checkpoint at 100.
+        f"2026-12-22 11:00:00,000 {stage}: resuming train-pushdqn in data/runs/x (attempt 2)",
+        f"2026-12-22 11:00:01,000 {stage}: resuming from x/last.pt at iteration 100 (episode 2)",
+        f"2026-12-22 11:15:00,000 {stage}: iteration 150/1000, episode 3, loss 0.1",
+        f"2026-12-22 12:15:00,000 {stage}: iteration 350/1000, episode 9, loss 0.1",
+        "a line of some other shape",
+    ]
+    timed = training_time(lines)
+    assert timed["attempts"] == 2
+    assert [s["iterations"] for s in timed["per_attempt"]] == [100, 200]
+    assert timed["per_attempt"][0]["hours"] == pytest.approx(1.0)
+    assert timed["per_attempt"][1]["hours"] == pytest.approx(1.0)
+    assert timed["hours"] == pytest.approx(2.0)
+    assert timed["iterations_per_h"] == pytest.approx(150.0)
+    assert training_time([])["iterations_per_h"] is None
