@@ -159,7 +159,8 @@ def run_benchmark(
         "scorer_sha256": file_sha256(Path(scorer_checkpoint)),
         POLICIES: {p.slug: file_sha256(p.checkpoint) if p.checkpoint else None for p in policies},
         "no_repeat_rule": NO_REPEAT_RULE,
-        "heaps": heap_input_hashes(cfg),
+        # The heaps alone: each dqn:PATH checkpoint is under POLICIES, so a new one can join.
+        "heaps": {k: v for k, v in heap_input_hashes(cfg).items() if k not in cfg.policies},
         "objects": {name: Path(d).name for name, d in sorted(objects_dirs.items())},
     }
 

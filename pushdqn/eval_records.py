@@ -74,6 +74,9 @@ def check_identity(out_dir: Path, identity: Mapping[str, Any]) -> None:
     if before is None or not has_episodes:  # nothing made yet that another identity could mix
         write_json(path, plain)
         return
+    if isinstance(before.get("heaps"), dict):
+        # Files written before POLICIES held the checkpoints also listed each dqn:PATH here.
+        before["heaps"] = {k: v for k, v in before["heaps"].items() if not k.startswith("dqn")}
     keys = (plain.keys() | before.keys()) - {POLICIES}
     changed = sorted(k for k in keys if plain.get(k) != before.get(k))
     if changed:

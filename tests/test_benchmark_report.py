@@ -274,3 +274,18 @@ def test_a_benchmark_folder_gains_policies_but_refuses_a_retrained_one(tmp_path)
     with pytest.raises(BenchmarkError, match="different seed"):
         check_identity(tmp_path, {"seed": 1, "policies": {"dqn-m3": "dd"}})
     assert json.loads((tmp_path / IDENTITY_FILE).read_text()) == written
+
+
+def test_a_folder_written_with_checkpoints_among_its_heaps_takes_a_new_dqn_policy(tmp_path):
+    from pushdqn.eval_records import IDENTITY_FILE, check_identity
+
+    heaps = {"task1/heap_00.json": "h0"}
+    (tmp_path / IDENTITY_FILE).write_text(
+        json.dumps({"heaps": {**heaps, "dqn:m1/last.pt": "aa"}, "policies": {"dqn-aa": "aa"}})
+    )
+    (tmp_path / "episodes").mkdir()
+    check_identity(tmp_path, {"heaps": heaps, "policies": {"dqn-aa": "aa", "dqn-bb": "bb"}})
+    assert json.loads((tmp_path / IDENTITY_FILE).read_text())["policies"] == {
+        "dqn-aa": "aa",
+        "dqn-bb": "bb",
+    }
