@@ -146,6 +146,13 @@ def main() -> None:
     parser.add_argument("--splits", nargs="+", default=["val", "test"])
     parser.add_argument("--rule", action="append", type=Rule.parse, dest="rules")
     parser.add_argument("--compete-min-score", type=float, default=0.5)
+    parser.add_argument(
+        "--score-threshold",
+        type=float,
+        default=MaskRGEvalConfig().score_threshold,
+        help="the model's own score threshold (default: the report's; the scorer uses its "
+        "confidence threshold, e.g. 0.8, which leaves fewer detections for the rule)",
+    )
     parser.add_argument("--max-images", type=int, default=0)
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results/maskrg_masks.json"))
     args = parser.parse_args()
@@ -156,7 +163,7 @@ def main() -> None:
     set_threads(0)
     model, preprocessing, meta = load_model(args.checkpoint, device)
     model = prepare_for_inference(model, device)
-    score_threshold = MaskRGEvalConfig().score_threshold
+    score_threshold = args.score_threshold
     set_score_threshold(model, score_threshold)
     report = {
         "what": "mask probability threshold and overlap rule on one checkpoint, masks cut at the "
