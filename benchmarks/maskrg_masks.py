@@ -169,7 +169,9 @@ def main() -> None:
         "what": "mask probability threshold and overlap rule on one checkpoint, masks cut at the "
         "table; M of Eq. 1 with n = visible objects",
         "checkpoint": str(args.checkpoint),
-        "checkpoint_meta": {k: meta.get(k) for k in ("epoch", "iteration", "best", "precision")},
+        "checkpoint_meta": {
+            k: meta.get(k) for k in ("epoch", "iteration", "best", "precision", "dataset")
+        },
         "dataset": str(args.dataset),
         "precision": precision,
         "score_threshold": score_threshold,
