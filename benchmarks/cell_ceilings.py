@@ -19,6 +19,7 @@ from pathlib import Path
 sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
 
 import argparse
+import dataclasses
 import json
 import logging
 import time
@@ -57,7 +58,7 @@ def main() -> None:
         "overrides": args.set,
         "cells": list(cfg.pushdqn_eval.cells),
         "scorer_proposals": cfg.pushdqn_eval.scorer_proposals,
-        "scorer_foreground_min_height_m": cfg.pushdqn_eval.scorer_foreground_min_height_m,
+        "scorer_mask_rule": dataclasses.asdict(cfg.pushdqn_eval.scorer_mask_rule),
         "scorers": {},
     }
     for checkpoint in args.checkpoint:

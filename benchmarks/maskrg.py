@@ -34,13 +34,10 @@ import torch
 from common.machine import machine  # noqa: E402
 from common.torch_runtime import autocast
 from maskrg.checkpoint import load_model
-from maskrg.config import FOREGROUND_MIN_HEIGHT_M, MaskRGConfig, ModelConfig
+from maskrg.config import MaskRGConfig, ModelConfig
 from maskrg.data import Augment, DepthCocoDataset, EpochBatches, Preprocessing, collate
-from maskrg.inference import (
-    pool_from_float32_features,
-    prepare_for_inference,
-    timed_predict_depth,
-)
+from maskrg.inference import pool_from_float32_features, prepare_for_inference
+from maskrg.masks import DEFAULT_MASK_RULE, MaskRule, predict_scene
 from maskrg.model import build_model, set_score_threshold
 from maskrg.roi_pool import ThreadedRoIAlign
 from maskrg.scorer import set_test_proposals
@@ -88,18 +85,22 @@ def time_training(
     return {"s_per_iter": s_per_iter, "images_per_s": batch / s_per_iter, "iters": iters}
 
 
+# The model's own masks: probability 0.5, overlapping, not cut.
+RAW_MASKS = MaskRule(0.5, disjoint=False, min_height_m=0.0)
+
+
 def time_inference(
-    model, dataset: DepthCocoDataset, precision: str, images: int, cut_m: float = 0.0
+    model, dataset: DepthCocoDataset, precision: str, images: int, rule: MaskRule = RAW_MASKS
 ) -> dict:
-    """Per image: depth in metres through the model, masks cut at `cut_m` above the table (the
-    scorer's path; 0: not cut)."""
+    """Per image: depth in metres through the model, masks made by `rule` (DEFAULT_MASK_RULE:
+    the scorer's path)."""
     device = torch.device("cpu")
     prepare_for_inference(model, device)
     times, counts = [], []
     prep = dataset.preprocessing
     for i in range(images + 1):
         depth = dataset.depth_m(i % len(dataset))
-        pred, ms = timed_predict_depth(model, prep, depth, device, precision, cut_m)
+        pred, ms = predict_scene(model, prep, depth, device, precision, rule)
         if i:  # the first call is a warm-up
             times.append(ms)
             counts.append(len(pred))
@@ -169,8 +170,8 @@ def time_variants(
             shift = i % len(names)
             for name in names[shift:] + names[:shift]:
                 variants[name](model)
-                pred, ms = timed_predict_depth(
-                    model, dataset.preprocessing, depth, device, precision, FOREGROUND_MIN_HEIGHT_M
+                pred, ms = predict_scene(
+                    model, dataset.preprocessing, depth, device, precision, DEFAULT_MASK_RULE
                 )
                 masks[name] = pred.masks
                 if i:  # the first image is a warm-up
@@ -296,12 +297,10 @@ def main() -> None:
                 rows[f"score>{threshold} proposals {proposals[1]} {precision}"] = time_inference(
                     model, ckpt_set, precision, args.infer_images * 2
                 )
-        # The scorer's settings with its masks cut at the table (maskrg.inference).
+        # The scorer's settings with its masks made as the scorer makes them (maskrg.masks).
         for precision in args.precisions:
-            rows[f"score>0.8 proposals 300 {precision} cut {FOREGROUND_MIN_HEIGHT_M} m"] = (
-                time_inference(
-                    model, ckpt_set, precision, args.infer_images * 2, FOREGROUND_MIN_HEIGHT_M
-                )
+            rows[f"score>0.8 proposals 300 {precision} scorer masks"] = time_inference(
+                model, ckpt_set, precision, args.infer_images * 2, DEFAULT_MASK_RULE
             )
         set_score_threshold(model, 0.8)
         set_test_proposals(model, 300, 300)

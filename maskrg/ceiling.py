@@ -23,7 +23,8 @@ import torch
 
 from common.layouts_format import HEAPS_FILE, LAYOUT_SPLIT
 from maskrg.data import DepthCocoDataset, Preprocessing
-from maskrg.inference import Prediction, timed_predict_depth
+from maskrg.inference import Prediction
+from maskrg.masks import MaskRule, predict_scene
 from maskrg.matching import scene_object_count
 from maskrg.scorer import FALSE_NEGATIVE_PENALTY, segmentation_score
 
@@ -130,15 +131,14 @@ def measure_ceiling(
     device: torch.device,
     precision: str,
     log: logging.Logger,
-    foreground_min_height_m: float,
+    rule: MaskRule,
 ) -> dict[str, Any]:
-    """Predict every layout of a layouts dataset folder (masks cut to the pixels above the table,
-    as the scorer cuts them), then score it per condition. The model's score threshold must be at
-    or below the lowest condition threshold."""
+    """Predict every layout of a layouts dataset folder (masks made by `rule`, as the scorer makes
+    them), then score it per condition. The model's score threshold must be at or below the
+    lowest condition threshold."""
     dataset = DepthCocoDataset(layouts_dir, LAYOUT_SPLIT, preprocessing)
-    cut_m = foreground_min_height_m
     predictions = [
-        timed_predict_depth(model, preprocessing, dataset.depth_m(i), device, precision, cut_m)[0]
+        predict_scene(model, preprocessing, dataset.depth_m(i), device, precision, rule)[0]
         for i in range(len(dataset))
     ]
     section = ceiling_of_predictions(dataset, predictions, conditions)

@@ -1,5 +1,5 @@
-"""Typed configs of the Mask-RG stages: the model, its training (`train-maskrg`) and its COCO
-evaluation (`eval-maskrg`).
+"""Typed configs of Mask-RG's model and its training (`train-maskrg`). The evaluation's config is
+in maskrg.eval_config, outside the training code: editing it must not retrain a model.
 
 Defaults are the paper's recipe (R50-FPN, SGD lr 1e-4, momentum 0.9, weight decay 5e-5, batch 5,
 40 epochs, linear warm-up); the `cpu` and `smoke` presets override some of them. Each field's
@@ -12,21 +12,6 @@ from dataclasses import dataclass
 from typing import Literal
 
 from common.config_fields import documented, documented_factory
-
-# Design section 10: (mask / confidence threshold, success threshold) per condition of the
-# paper's benchmark. The scorer's thresholds; the M ceiling of eval-maskrg reports each.
-CONDITIONS = {1: (0.80, 0.85), 2: (0.85, 0.85), 3: (0.85, 0.90)}
-# The scorer cuts every predicted mask to the pixels standing more than this above the table
-# (maskrg.inference.keep_above_table; 0: not cut). Ground truth has 0.05 % of its pixels at or
-# below 0.5 mm (simulated depth has no noise; a real camera's wants more).
-FOREGROUND_MIN_HEIGHT_M = 0.0005
-
-
-def check_foreground_cut(key: str, height_m: float) -> None:
-    """A mask cut is a height in metres, small against the objects (0: off)."""
-    if not 0.0 <= height_m < 0.05:
-        raise ValueError(f"{key} {height_m}: use metres in [0, 0.05) (0 turns the cut off)")
-
 
 Backbone = Literal["resnet50_fpn", "resnet18_fpn", "mobilenet_v3_fpn"]
 Norm = Literal["batch", "group"]
@@ -200,53 +185,3 @@ class MaskRGConfig:
             raise ValueError(f"height_range_m must be > 0, got {self.height_range_m}")
         if self.loader_workers < 0 or self.threads < 0 or self.max_train_images < 0:
             raise ValueError("loader_workers, threads and max_train_images must be >= 0")
-
-
-@dataclass(frozen=True)
-class MaskRGEvalConfig:
-    """COCO evaluation report of a trained Mask-RG."""
-
-    split: Literal["train", "val", "test"] = documented("test", "dataset split evaluated")
-    max_images: int = documented(0, "evaluate only the first N images of the split (0: all)")
-    checkpoint: Literal["best", "last"] = documented(
-        "best", "which checkpoint of the train-maskrg run: best (validation AP) or last"
-    )
-    score_threshold: float = documented(
-        0.05, "keep detections above this confidence (COCO practice: low, AP integrates over it)"
-    )
-    recall_ious: tuple[float, ...] = documented(
-        (0.5, 0.75, 0.85), "IoU thresholds of the recall tables (0.85: the benchmark's mAR@.85)"
-    )
-    recall_confidence: float = documented(
-        0.0, "only detections above this confidence count for the recall tables (0: COCO-style)"
-    )
-    overlays: int = documented(3, "best and worst scenes drawn as overlays (each)")
-    foreground_min_height_m: float = documented(
-        FOREGROUND_MIN_HEIGHT_M,
-        "cut predicted masks to the pixels more than this above the table, as the scorer does "
-        "(0: the model's masks as they are)",
-    )
-    ceiling_conditions: tuple[tuple[float, float], ...] = documented(
-        tuple(CONDITIONS.values()),
-        "(mask/confidence threshold, success threshold) pairs the M ceiling is measured at on "
-        "the layouts stage's singulated layouts (default: the paper's Conditions 1-3)",
-    )
-    precision: Precision = documented(
-        "auto", "inference precision: auto (bf16 where faster), bf16, fp32"
-    )
-    threads: int = documented(0, "torch intra-op threads (0: one per CPU core)")
-    device: str = documented("auto", "auto (cuda when available, else cpu), cpu, or cuda[:N]")
-
-    def __post_init__(self) -> None:
-        if self.max_images < 0 or self.overlays < 0 or self.threads < 0:
-            raise ValueError("max_images, overlays and threads must be >= 0")
-        check_foreground_cut("foreground_min_height_m", self.foreground_min_height_m)
-        if not self.recall_ious or not all(0.0 < t < 1.0 for t in self.recall_ious):
-            raise ValueError(f"recall_ious must be IoUs in (0, 1), got {self.recall_ious}")
-        if not 0.0 <= self.score_threshold < 1.0 or not 0.0 <= self.recall_confidence < 1.0:
-            raise ValueError("score_threshold and recall_confidence must be in [0, 1)")
-        if any(t < self.score_threshold or not 0 < s < 1 for t, s in self.ceiling_conditions):
-            raise ValueError(
-                f"ceiling_conditions {self.ceiling_conditions}: each (threshold, success) needs a "
-                f"threshold >= score_threshold ({self.score_threshold}) and a success in (0, 1)"
-            )

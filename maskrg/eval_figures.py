@@ -13,8 +13,8 @@ from pycocotools import mask as mask_utils
 
 from common.figures import save_figure, subplots
 from maskrg import cocoeval
-from maskrg.config import MaskRGEvalConfig
 from maskrg.data import DepthCocoDataset
+from maskrg.eval_config import MaskRGEvalConfig
 from maskrg.matching import ImageEval, coco_greedy_assign, ranking_iou, results_by_image
 from maskrg.overlay import FALSE_POSITIVE_SCORE, MATCH_COLOURS, overlay_rgb
 from maskrg.recall import iou_key

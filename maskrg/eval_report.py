@@ -114,8 +114,11 @@ def _inference_lines(inf: dict | None) -> list[str]:
     rows = [(k, _ms(inf[k])) for k in ("mean", "median", "p95", "max")]
     rows += [("images timed", inf["n"]), ("warm-up (excluded)", _ms(inf.get("warmup_ms")))]
     rows += [(k, inf[k]) for k in ("device", "precision", "threads", "score_threshold")]
+    # The mask rule (maskrg.masks); reports written before it record only the cut.
+    keys = ("mask_probability", "disjoint_masks", "foreground_min_height_m")
+    rows += [(k, inf[k]) for k in keys if k in inf]
     return [
-        "One image at a time, wall time in ms (CUDA synchronised).",
+        "One image at a time, wall time in ms (CUDA synchronised), the masks' rule included.",
         "",
         *_table(("", "value"), rows),
     ]

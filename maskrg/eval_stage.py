@@ -8,12 +8,16 @@ from maskrg.stage import DATASET_DIR
 
 
 def run_eval(ctx) -> None:
-    """`eval-maskrg`: the COCO evaluation report of the upstream run's best (or last) checkpoint
-    on the upstream dataset's configured split, with the M ceiling on the upstream layouts."""
+    """`eval-maskrg`: the COCO evaluation report of the upstream run's best (or last) checkpoint,
+    or of `maskrg_eval.checkpoint_file`, on the upstream dataset's configured split, with the M
+    ceiling on the upstream layouts."""
     from maskrg.evaluate import evaluate_checkpoint
 
     cfg = ctx.config.maskrg_eval
-    checkpoint = Path(ctx.upstream["train-maskrg"]) / "checkpoints" / f"{cfg.checkpoint}.pt"
+    if cfg.checkpoint_file:
+        checkpoint = Path(cfg.checkpoint_file)
+    else:
+        checkpoint = Path(ctx.upstream["train-maskrg"]) / "checkpoints" / f"{cfg.checkpoint}.pt"
     dataset_dir = Path(ctx.upstream["datagen"]) / DATASET_DIR
     layouts_dir = Path(ctx.upstream["layouts"]) / DATASET_DIR
     metrics = evaluate_checkpoint(checkpoint, dataset_dir, ctx.run_dir, cfg, ctx.log, layouts_dir)

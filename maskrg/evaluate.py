@@ -39,7 +39,6 @@ from common.files import write_text_atomic
 from common.torch_runtime import resolve_device, resolve_precision, set_threads
 from maskrg.ceiling import measure_ceiling
 from maskrg.checkpoint import load_model
-from maskrg.config import MaskRGEvalConfig
 from maskrg.data import DepthCocoDataset
 from maskrg.eval_coco import (
     REFERENCE_BACKEND,
@@ -49,14 +48,11 @@ from maskrg.eval_coco import (
     coco_section,
     coco_stats,
 )
+from maskrg.eval_config import MaskRGEvalConfig
 from maskrg.eval_figures import draw_overlays, plot_pr_curves, plot_recall_by_type
 from maskrg.eval_report import build_report, fmt_stat
-from maskrg.inference import (
-    applied_cut,
-    coco_results,
-    prepare_for_inference,
-    timed_predict_depth,
-)
+from maskrg.inference import coco_results, prepare_for_inference
+from maskrg.masks import MaskRule, predict_scene
 from maskrg.matching import ImageEval, image_evals, image_quality, ranking_iou
 from maskrg.model import set_score_threshold
 from maskrg.recall import iou_key, recall_tables
@@ -90,19 +86,17 @@ def run_inference(
     device: torch.device,
     precision: str,
     log: logging.Logger,
-    foreground_min_height_m: float,
+    rule: MaskRule,
 ) -> tuple[list[dict], list[float]]:
     """COCO results of the model on every image, one image at a time (the latency a scorer sees),
-    masks cut to the pixels above the table (maskrg.inference.keep_above_table), and each
-    image's wall time in ms."""
+    masks made by `rule` as the scorer makes them (maskrg.masks), and each image's wall time in
+    ms."""
     results: list[dict] = []
     times: list[float] = []
     step = max(1, len(dataset) // 10)
     for index in range(len(dataset)):
         depth = dataset.depth_m(index)
-        pred, ms = timed_predict_depth(
-            model, dataset.preprocessing, depth, device, precision, foreground_min_height_m
-        )
+        pred, ms = predict_scene(model, dataset.preprocessing, depth, device, precision, rule)
         results.extend(coco_results(dataset.images[index]["id"], pred))
         times.append(ms)
         if (index + 1) % step == 0 or index + 1 == len(dataset):
@@ -231,19 +225,19 @@ def evaluate_checkpoint(
         device,
         precision,
     )
-    cut_m = applied_cut(preprocessing, cfg.foreground_min_height_m)
-    if cut_m != cfg.foreground_min_height_m:
+    rule = cfg.mask_rule.for_checkpoint(preprocessing)
+    if rule.min_height_m != cfg.foreground_min_height_m:
         log.warning(
             "%s records no table depth: its masks are not cut (maskrg_eval.foreground_min_height_m"
             " is ignored)",
             checkpoint,
         )
-    results, times = run_inference(model, dataset, device, precision, log, cut_m)
+    results, times = run_inference(model, dataset, device, precision, log, rule)
     ceiling = None
     if layouts_dir is not None:
         conditions = cfg.ceiling_conditions
         ceiling = measure_ceiling(
-            model, preprocessing, layouts_dir, conditions, device, precision, log, cut_m
+            model, preprocessing, layouts_dir, conditions, device, precision, log, rule
         )
     del model
     inference = {
@@ -252,7 +246,9 @@ def evaluate_checkpoint(
         "precision": precision,
         "threads": torch.get_num_threads(),
         "score_threshold": cfg.score_threshold,
-        "foreground_min_height_m": cut_m,
+        "foreground_min_height_m": rule.min_height_m,
+        "mask_probability": rule.probability,
+        "disjoint_masks": rule.disjoint,
     }
     return evaluate_predictions(
         dataset, results, out_dir, cfg, log, inference, Path(checkpoint), meta, ceiling

@@ -1,22 +1,21 @@
-"""Running a Mask-RG model: predictions as numpy arrays and as COCO result entries."""
+"""Running a Mask-RG model: predictions as numpy arrays and as COCO result entries.
+
+`predict` binarises masks at probability 0.5, as training validation scores them (it picks
+best.pt). A scene scored or reported gets its masks from maskrg.masks instead (its threshold,
+the disjoint rule, the cut at the table), which lies outside the training code.
+"""
 
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
 from pycocotools import mask as mask_utils
 
 from common.torch_runtime import autocast
-from maskrg.config import FOREGROUND_MIN_HEIGHT_M
 
-if TYPE_CHECKING:
-    from maskrg.data import Preprocessing
-
-MASK_PROBABILITY_THRESHOLD = 0.5  # a pixel belongs to a detection when its mask probability > 0.5
+MASK_PROBABILITY_THRESHOLD = 0.5  # training validation: a pixel is in a mask above 0.5
 
 
 @dataclass
@@ -25,7 +24,7 @@ class Prediction:
 
     scores: np.ndarray  # (N,) float32
     boxes: np.ndarray  # (N, 4) XYXY float32, in input pixels
-    masks: np.ndarray  # (N, H, W) bool, binarised at probability 0.5
+    masks: np.ndarray  # (N, H, W) bool
 
     def __len__(self) -> int:
         return len(self.scores)
@@ -98,56 +97,6 @@ def predict(
             )
         )
     return preds
-
-
-def timed_predict(
-    model: torch.nn.Module, image: torch.Tensor, device: torch.device, precision: str
-) -> tuple[Prediction, float]:
-    """One image's prediction and its wall time in milliseconds."""
-    if device.type == "cuda":
-        torch.cuda.synchronize(device)
-    start = time.perf_counter()
-    (pred,) = predict(model, [image], device, precision)
-    if device.type == "cuda":
-        torch.cuda.synchronize(device)
-    return pred, (time.perf_counter() - start) * 1000.0
-
-
-def keep_above_table(
-    pred: Prediction, depth_m: np.ndarray, table_depth_m: float, min_height_m: float
-) -> Prediction:
-    """`pred` with every mask cut to the pixels more than `min_height_m` above the table (at
-    planar depth `table_depth_m`; missing depth is not above it). A depth-only model's masks
-    spill onto the table around an object's outline, and the table is where the camera says.
-    Boxes and scores stay. Unchanged when `min_height_m` is 0 or the table depth is unknown (0:
-    a checkpoint whose preprocessing does not record it)."""
-    if min_height_m <= 0 or table_depth_m <= 0 or not len(pred):
-        return pred
-    with np.errstate(invalid="ignore"):  # NaN: a missing return
-        above = (depth_m > 0) & (table_depth_m - depth_m > min_height_m)
-    return Prediction(pred.scores, pred.boxes, pred.masks & above[None])
-
-
-def applied_cut(preprocessing: Preprocessing, min_height_m: float) -> float:
-    """The cut a checkpoint's masks actually get: none without a recorded table depth."""
-    return min_height_m if preprocessing.table_depth_m > 0 else 0.0
-
-
-def timed_predict_depth(
-    model: torch.nn.Module,
-    preprocessing: Preprocessing,
-    depth_m: np.ndarray,
-    device: torch.device,
-    precision: str,
-    foreground_min_height_m: float = FOREGROUND_MIN_HEIGHT_M,
-) -> tuple[Prediction, float]:
-    """One depth image in metres through the model, its masks kept above the table, and the
-    wall time in milliseconds of both (what a scorer costs per scene)."""
-    pred, ms = timed_predict(model, preprocessing.to_tensor(depth_m), device, precision)
-    start = time.perf_counter()
-    table_m = preprocessing.table_depth_m
-    pred = keep_above_table(pred, depth_m, table_m, foreground_min_height_m)
-    return pred, ms + (time.perf_counter() - start) * 1000.0
 
 
 def coco_results(image_id: int, pred: Prediction) -> list[dict]:

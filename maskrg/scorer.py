@@ -4,8 +4,8 @@
 
 n is the number of objects dropped into the scene, fixed for an episode: an object pushed out of
 view is a false negative, so pushing things away cannot raise the score. A true detection is a
-prediction with confidence above the confidence threshold whose mask (probability > 0.5) matches
-a ground-truth object one-to-one with IoU J above the IoU threshold. The paper ties both
+prediction with confidence above the confidence threshold whose mask (made by maskrg.masks)
+matches a ground-truth object one-to-one with IoU J above the IoU threshold. The paper ties both
 thresholds to one number per condition (0.80 or 0.85); here they are separate settings.
 """
 
@@ -20,13 +20,8 @@ import torch
 
 from common.torch_runtime import resolve_device, resolve_precision
 from maskrg.checkpoint import load_model
-from maskrg.config import FOREGROUND_MIN_HEIGHT_M
-from maskrg.inference import (
-    Prediction,
-    applied_cut,
-    prepare_for_inference,
-    timed_predict_depth,
-)
+from maskrg.inference import Prediction, prepare_for_inference
+from maskrg.masks import DEFAULT_MASK_RULE, MaskRule, predict_scene
 from maskrg.model import set_score_threshold
 
 FALSE_NEGATIVE_PENALTY = 0.02  # Eq. 1
@@ -146,8 +141,8 @@ class Scorer:
     """A frozen Mask-RG checkpoint as the reward generator: depth in metres -> SegScore.
 
     The model's own score threshold is set to the confidence threshold, so detections that could
-    never count are dropped before the mask head runs (the main saving on a CPU). Masks are cut
-    to the pixels more than `foreground_min_height_m` above the table (0: not cut)."""
+    never count are dropped before the mask head runs (the main saving on a CPU). Masks are made
+    by `mask_rule` (maskrg.masks: probability threshold, disjoint pixels, the cut at the table)."""
 
     def __init__(
         self,
@@ -157,7 +152,7 @@ class Scorer:
         device: str = "auto",
         precision: str = "auto",
         proposals: tuple[int, int] | None = None,
-        foreground_min_height_m: float = FOREGROUND_MIN_HEIGHT_M,
+        mask_rule: MaskRule = DEFAULT_MASK_RULE,
     ) -> None:
         self.device = resolve_device(device)
         self.precision = resolve_precision(precision, self.device)
@@ -168,18 +163,13 @@ class Scorer:
             set_test_proposals(self.model, *proposals)
         self.confidence_threshold = confidence_threshold
         self.iou_threshold = iou_threshold
-        # The cut applied: none for a checkpoint that records no table depth.
-        self.foreground_min_height_m = applied_cut(self.preprocessing, foreground_min_height_m)
+        # The rule applied: no cut for a checkpoint that records no table depth.
+        self.mask_rule = mask_rule.for_checkpoint(self.preprocessing)
         self.last_ms = 0.0
 
     def predict(self, depth_m: np.ndarray) -> Prediction:
-        pred, self.last_ms = timed_predict_depth(
-            self.model,
-            self.preprocessing,
-            depth_m,
-            self.device,
-            self.precision,
-            self.foreground_min_height_m,
+        pred, self.last_ms = predict_scene(
+            self.model, self.preprocessing, depth_m, self.device, self.precision, self.mask_rule
         )
         return pred
 

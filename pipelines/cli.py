@@ -213,7 +213,7 @@ def _cmd_play(args: argparse.Namespace) -> int:
         success_threshold=args.success,
         max_pushes=args.pushes,
         scorer_proposals=config.pushdqn_eval.scorer_proposals,
-        scorer_foreground_min_height_m=config.pushdqn_eval.scorer_foreground_min_height_m,
+        scorer_mask_rule=config.pushdqn_eval.scorer_mask_rule,
         camera_px=config.pushdqn.camera_px,
         device=config.pushdqn_eval.device,
         min_objects=config.pushdqn.min_objects,

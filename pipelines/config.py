@@ -24,7 +24,8 @@ import tomli_w
 from datagen.config import DatagenConfig
 from datagen.layouts_config import LayoutsConfig
 from datagen.objects_config import ObjectsConfig
-from maskrg.config import MaskRGConfig, MaskRGEvalConfig
+from maskrg.config import MaskRGConfig
+from maskrg.eval_config import MaskRGEvalConfig
 from pipelines.errors import ConfigError
 from pushdqn.config import PushDQNConfig
 from pushdqn.eval_config import PushDQNEvalConfig

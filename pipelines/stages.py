@@ -66,19 +66,35 @@ def _scorer_run(config: Any) -> dict[str, tuple[str, Any]]:
 
 
 def _scorer_inputs(config: Any) -> dict[str, Any]:
+    named = config.pushdqn.scorer_checkpoint
+    return _named_checkpoint("pushdqn.scorer_checkpoint", named, "scorer_checkpoint_sha256")
+
+
+def _eval_maskrg_run(config: Any) -> dict[str, tuple[str, Any]]:
+    # eval-maskrg evaluates the train-maskrg run of its config, unless it names a checkpoint.
+    if config.maskrg_eval.checkpoint_file:
+        return {}
+    return {"train-maskrg": ("train-maskrg", config)}
+
+
+def _eval_maskrg_inputs(config: Any) -> dict[str, Any]:
+    named = config.maskrg_eval.checkpoint_file
+    return _named_checkpoint("maskrg_eval.checkpoint_file", named, "checkpoint_sha256")
+
+
+def _named_checkpoint(key: str, named: str, field: str) -> dict[str, Any]:
+    """A checkpoint a config names instead of its train-maskrg run, fingerprinted by content."""
     from common.files import file_sha256
     from pipelines.errors import StageError
 
-    named = config.pushdqn.scorer_checkpoint
     if not named:
         return {}
     if not Path(named).is_file():
         raise StageError(
-            f"pushdqn.scorer_checkpoint: no file at {named}; point it at a Mask-RG checkpoint "
-            "(a train-maskrg run's checkpoints/best.pt) or leave it empty to use the scorer this "
-            "config trains"
+            f"{key}: no file at {named}; point it at a Mask-RG checkpoint (a train-maskrg run's "
+            "checkpoints/best.pt) or leave it empty to use the model this config trains"
         )
-    return {"scorer_checkpoint_sha256": file_sha256(Path(named))}
+    return {field: file_sha256(Path(named))}
 
 
 def _eval_pushdqn_upstream(config: Any) -> dict[str, tuple[str, Any]]:
@@ -158,11 +174,13 @@ STAGES = StageRegistry(
         Stage(
             name="eval-maskrg",
             description="COCO evaluation report of a trained Mask-RG",
-            upstream=("train-maskrg", "datagen", "layouts"),
+            upstream=("datagen", "layouts"),  # and train-maskrg, unless it names a checkpoint
             config_keys=("maskrg_eval",),
             unfingerprinted=("maskrg_eval.threads",),
             packages=EVALUATION_PACKAGES,
             entry="maskrg.eval_stage:run_eval",
+            config_upstream=_eval_maskrg_run,
+            inputs=_eval_maskrg_inputs,
         ),
         Stage(
             name="train-pushdqn",

@@ -145,7 +145,7 @@ def run_benchmark(
         datagen=config.datagen,
         max_pushes=cfg.max_pushes,
         scorer_proposals=cfg.scorer_proposals,
-        scorer_foreground_min_height_m=cfg.scorer_foreground_min_height_m,
+        scorer_mask_rule=cfg.scorer_mask_rule,
         camera_px=config.pushdqn.camera_px,
         device=cfg.device,
     )

@@ -11,10 +11,13 @@ from dataclasses import dataclass
 from typing import Literal
 
 from common.config_fields import documented
-from maskrg.config import (  # the paper's conditions and the mask cut (the scorer owns them)
-    CONDITIONS,
+from maskrg.eval_config import CONDITIONS  # the paper's conditions (the scorer owns them)
+from maskrg.masks import (  # how the scorer makes its masks
     FOREGROUND_MIN_HEIGHT_M,
+    MASK_PROBABILITY,
+    MaskRule,
     check_foreground_cut,
+    check_mask_probability,
 )
 
 
@@ -82,6 +85,16 @@ class PushDQNConfig:
         FOREGROUND_MIN_HEIGHT_M,
         "the scorer cuts its masks to the pixels more than this above the table (0: not cut)",
     )
+    scorer_mask_probability: float = documented(
+        MASK_PROBABILITY,
+        "a pixel belongs to a scorer detection whose mask probability exceeds this (Mask R-CNN: "
+        "0.5)",
+    )
+    scorer_disjoint_masks: bool = documented(
+        True,
+        "a pixel several scorer detections claim stays with the one of highest score times "
+        "probability (false: masks may overlap)",
+    )
     scorer_checkpoint: str = documented(
         "",
         "a Mask-RG checkpoint (.pt) to score with instead of this config's train-maskrg run (one "
@@ -96,6 +109,7 @@ class PushDQNConfig:
         if self.condition not in CONDITIONS:
             raise ValueError(f"condition must be one of {sorted(CONDITIONS)}, got {self.condition}")
         check_foreground_cut("scorer_foreground_min_height_m", self.scorer_foreground_min_height_m)
+        check_mask_probability("scorer_mask_probability", self.scorer_mask_probability)
         if self.iterations < 1 or self.max_pushes < 1 or self.replay_batch < 1:
             raise ValueError("iterations, max_pushes and replay_batch must be >= 1")
         if not 1 <= self.min_objects <= self.max_objects:
@@ -119,3 +133,15 @@ class PushDQNConfig:
     @property
     def success_threshold(self) -> float:
         return CONDITIONS[self.condition][1]
+
+    @property
+    def scorer_mask_rule(self) -> MaskRule:
+        """How the scorer makes its masks (maskrg.masks)."""
+        return scorer_mask_rule(self)
+
+
+def scorer_mask_rule(cfg) -> MaskRule:
+    """The mask rule of a config with the three scorer_* mask keys ([pushdqn], [pushdqn_eval])."""
+    return MaskRule(
+        cfg.scorer_mask_probability, cfg.scorer_disjoint_masks, cfg.scorer_foreground_min_height_m
+    )

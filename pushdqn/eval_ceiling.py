@@ -107,7 +107,7 @@ def measure_cell_ceilings(
         lowest,
         device=cfg.device,
         proposals=proposals,
-        foreground_min_height_m=cfg.scorer_foreground_min_height_m,
+        mask_rule=cfg.scorer_mask_rule,
     )
     check_scorer_camera(scorer, config.datagen.camera_height_m)
     camera_px = config.pushdqn.camera_px or int(scorer.meta["native_size"])
@@ -138,7 +138,7 @@ def measure_cell_ceilings(
             scorer.device,
             scorer.precision,
             log,
-            scorer.foreground_min_height_m,
+            scorer.mask_rule,
         )
         for condition, entry in zip(conditions, section["conditions"], strict=True):
             ceilings[f"task{task}:{condition}"] = {

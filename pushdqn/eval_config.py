@@ -11,7 +11,15 @@ import re
 from dataclasses import dataclass
 
 from common.config_fields import documented
-from pushdqn.config import CONDITIONS, FOREGROUND_MIN_HEIGHT_M, check_foreground_cut
+from maskrg.masks import MaskRule
+from pushdqn.config import (
+    CONDITIONS,
+    FOREGROUND_MIN_HEIGHT_M,
+    MASK_PROBABILITY,
+    check_foreground_cut,
+    check_mask_probability,
+    scorer_mask_rule,
+)
 
 CELL_PATTERN = re.compile(r"^task(\d+):(\d+)$")
 
@@ -63,6 +71,16 @@ class PushDQNEvalConfig:
         "the scorer cuts its masks to the pixels more than this above the table (0: not cut; "
         "the same default as pushdqn.scorer_foreground_min_height_m, set apart)",
     )
+    scorer_mask_probability: float = documented(
+        MASK_PROBABILITY,
+        "a pixel belongs to a scorer detection whose mask probability exceeds this (the same "
+        "default as pushdqn.scorer_mask_probability, set apart)",
+    )
+    scorer_disjoint_masks: bool = documented(
+        True,
+        "a pixel several scorer detections claim stays with the one of highest score times "
+        "probability (the same default as pushdqn.scorer_disjoint_masks, set apart)",
+    )
     recordings: int = documented(
         1, "rerun recordings per policy: its first N episodes of strip_cell"
     )
@@ -87,6 +105,7 @@ class PushDQNEvalConfig:
         if not self.policies:
             raise ValueError("policies must name at least one policy, e.g. ['heuristic']")
         check_foreground_cut("scorer_foreground_min_height_m", self.scorer_foreground_min_height_m)
+        check_mask_probability("scorer_mask_probability", self.scorer_mask_probability)
         if not self.cells:
             raise ValueError("cells must name at least one 'taskT:C' cell, e.g. ['task1:2']")
         for cell in self.cells:
@@ -110,3 +129,8 @@ class PushDQNEvalConfig:
         if self.strip_cell:
             return self.strip_cell
         return "task1:2" if "task1:2" in self.cells else self.cells[0]
+
+    @property
+    def scorer_mask_rule(self) -> MaskRule:
+        """How the benchmark's scorer makes its masks (maskrg.masks)."""
+        return scorer_mask_rule(self)

@@ -8,7 +8,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from pushdqn.config import CONDITIONS, FOREGROUND_MIN_HEIGHT_M
+from maskrg.masks import DEFAULT_MASK_RULE, MaskRule
+from pushdqn.config import CONDITIONS
 from pushdqn.errors import BenchmarkError
 
 if TYPE_CHECKING:  # imported where an environment is built: MuJoCo loads only in the workers
@@ -25,7 +26,7 @@ class EnvFactory:
     datagen: Any  # DatagenConfig (physics, workspace, renderer)
     max_pushes: int
     scorer_proposals: int = 300
-    scorer_foreground_min_height_m: float = FOREGROUND_MIN_HEIGHT_M
+    scorer_mask_rule: MaskRule = DEFAULT_MASK_RULE
     camera_px: int = 0  # 0: the scorer's training size (as in training, pushdqn.camera_px)
     device: str = "auto"
 
@@ -45,7 +46,7 @@ class EnvFactory:
             success_threshold=success,
             max_pushes=self.max_pushes,
             scorer_proposals=self.scorer_proposals,
-            scorer_foreground_min_height_m=self.scorer_foreground_min_height_m,
+            scorer_mask_rule=self.scorer_mask_rule,
             camera_px=self.camera_px,
             device=self.device,
         )

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from maskrg.config import FOREGROUND_MIN_HEIGHT_M
+from maskrg.masks import DEFAULT_MASK_RULE, MaskRule
 from pushdqn.env import EnvConfig, PushEnv
 from pushdqn.errors import PushDQNError
 
@@ -25,7 +25,7 @@ class ScoredEnvSpec:
     success_threshold: float  # an episode succeeds when M exceeds it
     max_pushes: int
     scorer_proposals: int = 300  # RPN proposals per level and kept after NMS
-    scorer_foreground_min_height_m: float = FOREGROUND_MIN_HEIGHT_M  # masks cut above the table
+    scorer_mask_rule: MaskRule = DEFAULT_MASK_RULE  # how the scorer makes its masks
     camera_px: int = 0  # 0: the size the scorer was trained on
     device: str = "auto"
     scorer_precision: str = "auto"  # bf16 where the machine runs it natively, else fp32
@@ -53,7 +53,7 @@ def make_scored_env(assets: list[Any], datagen_cfg: Any, spec: ScoredEnvSpec) ->
         device=spec.device,
         precision=spec.scorer_precision,
         proposals=proposals,
-        foreground_min_height_m=spec.scorer_foreground_min_height_m,
+        mask_rule=spec.scorer_mask_rule,
     )
     check_scorer_camera(scorer, datagen_cfg.camera_height_m)
     camera_px = spec.camera_px or int(scorer.meta["native_size"])
@@ -64,7 +64,7 @@ def make_scored_env(assets: list[Any], datagen_cfg: Any, spec: ScoredEnvSpec) ->
 def check_scorer_camera(scorer: Any, camera_height_m: float) -> None:
     """A scorer that cuts its masks at its training camera's table needs that camera height."""
     table_m = scorer.preprocessing.table_depth_m
-    if scorer.foreground_min_height_m > 0 and abs(table_m - camera_height_m) > 1e-4:
+    if scorer.mask_rule.min_height_m > 0 and abs(table_m - camera_height_m) > 1e-4:
         raise PushDQNError(
             f"the scorer cuts its masks at a table {table_m} m below its camera (the camera it "
             f"was trained with), but this camera is {camera_height_m} m above the table: set "
@@ -102,11 +102,12 @@ def training_env_spec(cfg: Any, scorer_checkpoint: Path) -> ScoredEnvSpec:
     same_name = {
         f.name: getattr(cfg, f.name)
         for f in dataclasses.fields(ScoredEnvSpec)
-        if f.name not in ("scorer_checkpoint", "confidence", "iou")
+        if f.name not in ("scorer_checkpoint", "confidence", "iou", "scorer_mask_rule")
     }
     return ScoredEnvSpec(
         scorer_checkpoint=Path(scorer_checkpoint),
         confidence=cfg.mask_threshold,
         iou=cfg.mask_threshold,
+        scorer_mask_rule=cfg.scorer_mask_rule,
         **same_name,
     )

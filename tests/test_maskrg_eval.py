@@ -17,9 +17,10 @@ from maskrg import cocoeval
 from maskrg import evaluate as ev
 from maskrg.checkpoint import model_meta, save_checkpoint
 from maskrg.cocoeval import BACKENDS
-from maskrg.config import MaskRGEvalConfig, ModelConfig
+from maskrg.config import ModelConfig
 from maskrg.data import DepthCocoDataset, Preprocessing
 from maskrg.eval_coco import coco_gt
+from maskrg.eval_config import MaskRGEvalConfig
 from maskrg.eval_report import fmt_stat
 from maskrg.matching import coco_greedy_assign, coco_greedy_match, ranking_iou
 from maskrg.model import build_model

@@ -150,7 +150,7 @@ def test_the_scorer_runs_a_checkpoint_on_a_depth_image(tmp_path):
 
 
 def test_masks_are_cut_to_the_pixels_above_the_table():
-    from maskrg.inference import keep_above_table
+    from maskrg.masks import keep_above_table
 
     depth = np.full((H, W), 0.75, np.float32)  # the table, 0.75 m below the camera
     depth[5:15, 5:15] = 0.74  # a part 10 mm high
@@ -180,6 +180,7 @@ def test_masks_are_cut_to_the_pixels_above_the_table():
 def test_the_scorer_cuts_its_masks_above_the_table(tmp_path):
 
     from maskrg.checkpoint import load_checkpoint, save_checkpoint
+    from maskrg.masks import MaskRule
     from maskrg.scorer import Scorer
     from tests.conftest import untrained_maskrg_checkpoint
 
@@ -189,7 +190,8 @@ def test_the_scorer_cuts_its_masks_above_the_table(tmp_path):
     save_checkpoint(path, state)
     depth = np.full((64, 64), 0.75, np.float32)
     depth[10:30, 10:30] = 0.70
-    raw = Scorer(path, 0.0, 0.85, precision="fp32", foreground_min_height_m=0.0).predict(depth)
+    uncut = MaskRule(min_height_m=0.0)
+    raw = Scorer(path, 0.0, 0.85, precision="fp32", mask_rule=uncut).predict(depth)
     cut = Scorer(path, 0.0, 0.85, precision="fp32").predict(depth)  # the default cut
     above = np.zeros((64, 64), bool)
     above[10:30, 10:30] = True
@@ -201,21 +203,21 @@ def test_the_cut_needs_a_table_and_the_scorers_camera():
     from types import SimpleNamespace
 
     from maskrg.data import Preprocessing
-    from maskrg.inference import applied_cut
+    from maskrg.masks import MaskRule
     from pushdqn.config import PushDQNConfig
     from pushdqn.errors import PushDQNError
     from pushdqn.eval_config import PushDQNEvalConfig
     from pushdqn.scoring import check_scorer_camera
 
-    assert applied_cut(Preprocessing(0.45, 0.8, table_depth_m=0.75), 0.0005) == 0.0005
-    assert applied_cut(Preprocessing(0.45, 0.8), 0.0005) == 0.0  # no table recorded: no cut
+    rule = MaskRule(min_height_m=0.0005)
+    assert rule.for_checkpoint(Preprocessing(0.45, 0.8, table_depth_m=0.75)) == rule
+    assert rule.for_checkpoint(Preprocessing(0.45, 0.8)).min_height_m == 0.0  # no table: no cut
     for make in (PushDQNConfig, PushDQNEvalConfig):
         with pytest.raises(ValueError, match="scorer_foreground_min_height_m 0.5: use metres"):
             make(scorer_foreground_min_height_m=0.5)  # millimetres read as metres
-    scorer = SimpleNamespace(
-        preprocessing=SimpleNamespace(table_depth_m=0.75), foreground_min_height_m=0.0005
-    )
+    scorer = SimpleNamespace(preprocessing=SimpleNamespace(table_depth_m=0.75), mask_rule=rule)
     check_scorer_camera(scorer, 0.75)
     with pytest.raises(PushDQNError, match="datagen.camera_height_m=0.75"):
         check_scorer_camera(scorer, 0.80)  # a cut 5 cm off would remove every thin part
-    check_scorer_camera(SimpleNamespace(**{**vars(scorer), "foreground_min_height_m": 0.0}), 0.8)
+    uncut = MaskRule(min_height_m=0.0)
+    check_scorer_camera(SimpleNamespace(**{**vars(scorer), "mask_rule": uncut}), 0.8)

@@ -1,5 +1,6 @@
-"""Push-DQN with a scorer trained elsewhere: `pushdqn.scorer_checkpoint` replaces the config's
-train-maskrg run in the stage graph, and the checkpoint's content is fingerprinted."""
+"""A Mask-RG trained elsewhere: `pushdqn.scorer_checkpoint` (Push-DQN's scorer) and
+`maskrg_eval.checkpoint_file` (the report's model) replace the config's train-maskrg run in the
+stage graph, and the checkpoint's content is fingerprinted."""
 
 from __future__ import annotations
 
@@ -47,3 +48,18 @@ def test_the_stages_score_with_the_named_checkpoint_or_their_upstream_run(tmp_pa
     assert scorer_checkpoint(cfg.pushdqn, upstream) == tmp_path / "run/checkpoints/best.pt"
     named = load_config("smoke", overrides=["pushdqn.scorer_checkpoint=/x/best.pt"])
     assert scorer_checkpoint(named.pushdqn, {}) == Path("/x/best.pt")
+
+
+def test_eval_maskrg_evaluates_a_named_checkpoint_without_training_one(tmp_path):
+    own = _plan(tmp_path, "eval-maskrg")
+    assert "train-maskrg" in own["eval-maskrg"].upstream
+    checkpoint = tmp_path / "cluster.pt"
+    checkpoint.write_bytes(b"weights v1")
+    named = _plan(tmp_path, "eval-maskrg", f"maskrg_eval.checkpoint_file={checkpoint}")
+    assert "train-maskrg" not in named  # the dataset and layouts are still this config's
+    assert {"datagen", "layouts"} <= set(named["eval-maskrg"].upstream)
+    checkpoint.write_bytes(b"weights v2")
+    again = _plan(tmp_path, "eval-maskrg", f"maskrg_eval.checkpoint_file={checkpoint}")
+    assert again["eval-maskrg"].fingerprint != named["eval-maskrg"].fingerprint
+    with pytest.raises(StageError, match=r"maskrg_eval\.checkpoint_file: no file at"):
+        _plan(tmp_path, "eval-maskrg", f"maskrg_eval.checkpoint_file={tmp_path / 'no.pt'}")
