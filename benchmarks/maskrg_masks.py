@@ -35,6 +35,7 @@ import torch
 
 from common.machine import machine
 from common.torch_runtime import autocast, resolve_device, resolve_precision, set_threads
+from maskrg.ceiling import label_image
 from maskrg.checkpoint import load_model
 from maskrg.data import DepthCocoDataset
 from maskrg.eval_coco import REFERENCE_BACKEND
@@ -70,13 +71,6 @@ def rule_name(rule: MaskRule) -> str:
     return f"{rule.probability:g}{':disjoint' if rule.disjoint else ''}"
 
 
-def id_image(gt_masks: np.ndarray) -> np.ndarray:
-    ids = np.zeros(gt_masks.shape[1:], np.int64)
-    for k, mask in enumerate(gt_masks):
-        ids[mask > 0] = k + 1
-    return ids
-
-
 def measure_split(model, preprocessing, dataset, rules, args, device, precision) -> dict:
     names = [rule_name(r) for r in rules]
     results = {name: [] for name in names}
@@ -88,14 +82,15 @@ def measure_split(model, preprocessing, dataset, rules, args, device, precision)
             (out,) = model([preprocessing.to_tensor(depth).to(device)])
         order = torch.argsort(out["scores"].float(), descending=True)
         scores = out["scores"][order].float()
+        scores_np = scores.cpu().numpy()
         boxes = out["boxes"][order].float().cpu().numpy()
         probs = out["masks"][order, 0].float()
         gt = dataset.masks(index)
-        ids = id_image(gt)
+        ids = label_image(gt)
         for rule, name in zip(rules, names, strict=True):
             start = time.perf_counter()
             masks = binarise(probs, scores, rule).cpu().numpy()
-            pred = Prediction(scores.cpu().numpy(), boxes, masks)
+            pred = Prediction(scores_np, boxes, masks)
             pred = keep_above_table(pred, depth, preprocessing.table_depth_m, rule.min_height_m)
             rule_ms[name].append((time.perf_counter() - start) * 1000.0)
             results[name].extend(coco_results(dataset.images[index]["id"], pred))
