@@ -8,7 +8,8 @@ temporary folder, with timers wrapped around the functions it calls, each timer 
 time without the timed calls inside it:
 
     physics, render, scorer   the environment step's phases (PushEnv.timings)
-    act_forward               the 16-rotation Q-map that picks the push
+    act_forward               the 16-rotation Q-map that picks the push at an episode's start
+                              (later greedy pushes are read from the newest label's map)
     label_forward             the Q-map passes of Eq. 3's labels (s' of each replayed transition)
     update                    the forward and backward pass on the executed pixels, the step
     replay                    storing states, sampling, loading states, updating priorities
@@ -102,7 +103,7 @@ def main() -> None:
 
     timers = Timers()
     timers.wrap(train.Learner, "q_map", "q_map")
-    timers.wrap(train.Learner, "label", "label")
+    timers.wrap(train.Learner, "label_and_choice", "label")
     timers.wrap(train.Learner, "update", "update")
     timers.wrap(train, "save_checkpoint", "checkpoint")
     for attribute in ("add_state", "add", "sample", "update_priorities", "collect_garbage"):

@@ -14,6 +14,7 @@ they train from scratch; their BatchNorm layers are torchvision's).
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 from typing import Literal
@@ -52,14 +53,28 @@ def rotation_theta(direction: int) -> torch.Tensor:
     return torch.tensor([[c, s, 0.0], [-s, c, 0.0]])
 
 
-def rotate(images: torch.Tensor, directions: Sequence[int], inverse: bool = False) -> torch.Tensor:
-    """Rotate images (N x C x H x W, one direction each) into their canonical frame, or back
-    (`inverse`). Bilinear, zeros outside."""
-    thetas = torch.stack([rotation_theta(k) for k in directions]).to(images.device, torch.float32)
+@functools.lru_cache(maxsize=16)
+def rotation_grid(
+    directions: tuple[int, ...], inverse: bool, height: int, width: int, device: torch.device
+) -> torch.Tensor:
+    """grid_sample's sampling grid (N x H x W x 2, float32) of each direction's rotation.
+    Cached: a forward pass rotates by the same few direction sets at the same sizes every time,
+    and building a 16 x 320 x 320 grid costs about a tenth of a light-trunk forward on the CPU.
+    Built with autocast off: affine_grid is a batched matmul, which bf16 autocast would round to
+    steps of 2^-7 of the half-width (over a pixel at 320 cells)."""
+    thetas = torch.stack([rotation_theta(k) for k in directions]).to(device, torch.float32)
     if inverse:
         # The inverse of a rotation is its transpose.
         thetas = torch.cat([thetas[:, :, :2].transpose(1, 2), thetas[:, :, 2:]], dim=2)
-    grid = F.affine_grid(thetas, list(images.shape), align_corners=False)
+    size = [len(directions), 1, height, width]
+    with torch.autocast(device.type, enabled=False):
+        return F.affine_grid(thetas, size, align_corners=False)
+
+
+def rotate(images: torch.Tensor, directions: Sequence[int], inverse: bool = False) -> torch.Tensor:
+    """Rotate images (N x C x H x W, one direction each) into their canonical frame, or back
+    (`inverse`). Bilinear, zeros outside."""
+    grid = rotation_grid(tuple(directions), inverse, *images.shape[-2:], images.device)
     # Resampled in float32 whatever the input's dtype (bf16 under autocast).
     return F.grid_sample(
         images.float(),

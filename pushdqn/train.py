@@ -5,7 +5,11 @@ default a random push from free table into an object), one environment step, the
 replay, then one update on a batch of the newest transition and prioritised replayed ones. Each
 replayed transition's label is recomputed now (Eq. 3, the online network choosing a' in s', the
 target network evaluating it when there is one, no bootstrap past a terminal step), and the Huber
-loss is taken on the executed action's pixel only. Episodes: a random heap of 28-34 objects per
+loss is taken on the executed action's pixel only. The newest transition's label maps its s' with
+all 16 directions, and the greedy push in s' (the next action when not exploring) is read from
+that same map: one full forward pass a state instead of two, so the action is chosen by the
+network one update older than the one that then learns from it (the cost of a forward pass,
+0.65-0.95 s on two CPU cores, against one small SGD step). Episodes: a random heap of 28-34 objects per
 episode (seeded by the episode number); a heap whose initial M already exceeds the success
 threshold is skipped; success ends an episode, 30 pushes fail it.
 
@@ -22,6 +26,7 @@ import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 import torch
@@ -72,6 +77,14 @@ def greedy_push(q: torch.Tensor) -> Push:
     return Push(int(r), int(c), int(k))
 
 
+class Update(NamedTuple):
+    loss: float
+    td: np.ndarray  # TD error of each transition: Q - label
+    # The greedy push in the first transition's s', by the network before this update (None at
+    # a terminal step).
+    next_choice: Push | None
+
+
 @dataclass
 class Learner:
     net: PushQNet
@@ -95,11 +108,15 @@ class Learner:
             q = (net or self.net)(*_tensors(colour, height, self.device), directions=directions)
         return q[0].float()
 
-    @torch.no_grad()
     def label(self, t: Transition, store: StateStore) -> float:
         """Eq. 3 with the current networks (recomputed at every replay)."""
+        return self.label_and_choice(t, store)[0]
+
+    @torch.no_grad()
+    def label_and_choice(self, t: Transition, store: StateStore) -> tuple[float, Push | None]:
+        """Eq. 3's label, and a*, the online network's greedy push in s' (None when terminal)."""
         if t.terminal:
-            return q_target(t.reward, 0.0, True, self.cfg.gamma)
+            return q_target(t.reward, 0.0, True, self.cfg.gamma), None
         colour, height = store.load(t.next_state)
         q = self.q_map(colour, height)
         best = greedy_push(q)
@@ -108,13 +125,14 @@ class Learner:
             # in its direction only (a sixteenth of a full map).
             q = self.q_map(colour, height, self.target, directions=[best.direction])
             next_q = float(q[0, best.row, best.col])
-        return q_target(t.reward, next_q, False, self.cfg.gamma)
+        return q_target(t.reward, next_q, False, self.cfg.gamma), best
 
     def update(
         self, transitions: list[Transition], weights: np.ndarray, store: StateStore
-    ) -> tuple[float, np.ndarray]:
-        """One SGD step on the executed pixels; returns (loss, TD errors)."""
-        labels = [self.label(t, store) for t in transitions]
+    ) -> Update:
+        """One SGD step on the executed pixels."""
+        labelled = [self.label_and_choice(t, store) for t in transitions]
+        labels = [label for label, _ in labelled]
         self.net.train()
         predicted = []
         for t in transitions:
@@ -134,7 +152,8 @@ class Learner:
         if self.cfg.grad_clip_norm > 0:
             torch.nn.utils.clip_grad_norm_(self.net.parameters(), self.cfg.grad_clip_norm)
         self.optimizer.step()
-        return float(loss.detach()), (predicted_t.detach() - labels_t).cpu().numpy()
+        td = (predicted_t.detach() - labels_t).cpu().numpy()
+        return Update(float(loss.detach()), td, labelled[0][1])
 
 
 def check_resumed_precisions(saved: dict, current: dict, ckpt: Path) -> None:
@@ -181,6 +200,9 @@ def train(
     replay = PrioritizedReplay(store, cfg.replay_capacity, cfg.replay_alpha, cfg.replay_beta)
     rng = np.random.default_rng(np.random.SeedSequence([seed, 1]))
     iteration, episode, obs, state_id = 0, 0, None, None
+    # The greedy push in the current state, found by the last update's label of it: a state's
+    # full 16-direction Q-map is computed once, for the label and the next action together.
+    choice: Push | None = None
     # Both resolve by the machine when 'auto'; a resumed run must keep what it began with.
     precisions = {
         "pushdqn.precision": precision,
@@ -199,6 +221,7 @@ def train(
         rng.bit_generator.state = state["rng"]["numpy"]
         torch.set_rng_state(state["rng"]["torch"])
         iteration, episode, state_id = state["iteration"], state["episode"], state["state_id"]
+        choice = Push.from_array(state["choice"]) if state["choice"] is not None else None
         if iteration > cfg.iterations:
             raise PushDQNError(
                 f"{ckpt} is at iteration {iteration}, past the {cfg.iterations} asked "
@@ -226,6 +249,7 @@ def train(
                 "iteration": iteration,
                 "episode": episode,
                 "state_id": state_id,
+                "choice": choice.as_array().tolist() if choice is not None else None,
                 "rng": {"numpy": rng.bit_generator.state, "torch": torch.get_rng_state()},
                 "config": asdict(cfg),
                 "precisions": precisions,
@@ -250,7 +274,9 @@ def train(
         explored = bool(rng.random() < epsilon)
         if explored:
             push = BASELINES[cfg.explore].act(obs, rng)
-        else:
+        elif choice is not None:
+            push = choice
+        else:  # an episode's first state: no label has mapped it yet
             push = greedy_push(learner.q_map(obs["colour"], obs["height_m"]))
         obs, reward, terminated, truncated, info = env.step(push.as_array())
         next_id = replay.add_state(obs["colour"], obs["height_m"])
@@ -262,7 +288,7 @@ def train(
         batch = replay.sample(max(0, cfg.replay_batch - 1), rng) if cfg.replay_batch > 1 else None
         transitions = [replay.transitions[-1]] + (batch.transitions if batch else [])
         weights = np.concatenate([[1.0], batch.weights if batch else []])
-        loss, td = learner.update(transitions, weights, store)
+        loss, td, choice = learner.update(transitions, weights, store)
         indices = np.concatenate([[len(replay) - 1], batch.indices if batch else []]).astype(int)
         replay.update_priorities(indices, td)
         iteration += 1
@@ -297,7 +323,7 @@ def train(
                     "final_score": info["score"],
                 },
             )
-            episode, obs = episode + 1, None
+            episode, obs, choice = episode + 1, None, None
         progress(iteration, cfg.iterations)
         if iteration % cfg.plot_every == 0 or iteration == cfg.iterations:
             rate = (iteration - done_at_start) / max(time.perf_counter() - started, 1e-9) * 3600

@@ -39,6 +39,21 @@ def test_canonical_plus_column_is_the_push_direction(k):
     assert col == pytest.approx(target[1] - 10 * d_col, abs=1.0)
 
 
+def test_rotation_grids_are_float32_under_bf16_autocast():
+    """The cached grid is the same tensor in and out of autocast, and exact: bf16 would move
+    sampling points by up to 2^-7 of the half-width (over a pixel at 320 cells)."""
+    from pushdqn.policy import rotation_grid
+
+    rotation_grid.cache_clear()
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        under = rotation_grid((3, 5), False, 320, 320, torch.device("cpu"))
+    assert under.dtype == torch.float32
+    rotation_grid.cache_clear()
+    plain = rotation_grid((3, 5), False, 320, 320, torch.device("cpu"))
+    assert torch.equal(under, plain)
+    assert rotation_grid((3, 5), False, 320, 320, torch.device("cpu")) is plain
+
+
 def test_q_map_shape_and_dtype():
     torch.manual_seed(0)
     net = PushQNet("light").eval()

@@ -78,6 +78,38 @@ def test_stopped_training_resumes_with_the_same_actions_and_losses(env, tmp_path
     assert load_checkpoint(tmp_path / "resumed" / "checkpoints" / "last.pt")["iteration"] == 6
 
 
+GREEDY = replace(CFG, epsilon_start=0.0, epsilon_end=0.0)
+
+
+def test_a_greedy_run_maps_each_state_once_and_resumes_with_its_choice(env, tmp_path, monkeypatch):
+    """Acting greedily reads the push from the newest label's map of the state (the checkpoint
+    keeps it): the loop maps a state itself only at an episode's start, and a run stopped
+    between a label and the action it chose resumes with the same actions and losses."""
+    calls = {"maps": 0, "labels": 0}
+    q_map, label_and_choice = Learner.q_map, Learner.label_and_choice
+
+    def counted_map(self, *args, **kwargs):
+        calls["maps"] += 1
+        return q_map(self, *args, **kwargs)
+
+    def counted_label(self, t, store):
+        calls["labels"] += not t.terminal  # each maps s' once (no target network here)
+        return label_and_choice(self, t, store)
+
+    monkeypatch.setattr(Learner, "q_map", counted_map)
+    monkeypatch.setattr(Learner, "label_and_choice", counted_label)
+    train(env, tmp_path / "full", GREEDY, seed=0, log=LOG)
+    full = _log(tmp_path / "full")
+    assert not any(r["explored"] for r in full)
+    assert calls["maps"] - calls["labels"] == len({r["episode"] for r in full})
+    train(env, tmp_path / "resumed", GREEDY, seed=0, log=LOG, stop_after=3)
+    assert load_checkpoint(tmp_path / "resumed" / "checkpoints" / "last.pt")["choice"] is not None
+    train(env, tmp_path / "resumed", GREEDY, seed=0, log=LOG)
+    resumed = _log(tmp_path / "resumed")
+    assert [r["action"] for r in full] == [r["action"] for r in resumed]
+    assert [r["loss"] for r in full] == [r["loss"] for r in resumed]
+
+
 class _OracleIn:
     """The oracle, as a scorer that runs in `precision`."""
 
@@ -204,7 +236,7 @@ def test_updates_on_a_fixed_batch_move_q_to_the_labels(tmp_path):
     before = q_executed()
     # Both transitions are terminal, so Eq. 3's label is the reward: the first loss is the
     # Huber loss of Q - r, and the TD errors are Q - r.
-    loss, td = learner.update(batch, np.ones(2), store)
+    loss, td, _ = learner.update(batch, np.ones(2), store)
     delta = np.abs(before - rewards)
     d = cfg.huber_delta
     huber = np.where(delta < d, 0.5 * delta**2, d * (delta - 0.5 * d))
@@ -216,6 +248,6 @@ def test_updates_on_a_fixed_batch_move_q_to_the_labels(tmp_path):
     # The TD errors become the transitions' priorities.
     for t in batch:
         replay.add(t)
-    _, td = learner.update(batch, np.ones(2), store)
+    _, td, _ = learner.update(batch, np.ones(2), store)
     replay.update_priorities(np.array([0, 1]), td)
     assert replay.priorities == pytest.approx(np.abs(td) + replay.epsilon)
