@@ -7,6 +7,7 @@ the disjoint rule, the cut at the table), which lies outside the training code.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -75,23 +76,34 @@ def _float32_contiguous_features(module: torch.nn.Module, args: tuple) -> tuple:
     return (converted, *rest)
 
 
+# (mask probabilities N x H x W, scores N, both sorted by decreasing score) -> bool masks
+MasksOf = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
+
+
+def masks_above_one_half(probabilities: torch.Tensor, scores: torch.Tensor) -> torch.Tensor:
+    return probabilities > MASK_PROBABILITY_THRESHOLD
+
+
 @torch.inference_mode()
 def predict(
     model: torch.nn.Module,
     images: list[torch.Tensor],
     device: torch.device,
     precision: str,
+    masks_of: MasksOf = masks_above_one_half,
 ) -> list[Prediction]:
-    """Detections for a list of preprocessed images (C x H x W); the model must be in eval mode."""
+    """Detections for a list of preprocessed images (C x H x W); the model must be in eval mode.
+    `masks_of` makes the masks from the sorted detections (maskrg.masks passes its rule)."""
     with autocast(device, precision):
         outputs = model([im.to(device) for im in images])
     preds = []
     for out in outputs:
         order = torch.argsort(out["scores"].float(), descending=True)
-        masks = out["masks"][order, 0].float() > MASK_PROBABILITY_THRESHOLD
+        scores = out["scores"][order].float()
+        masks = masks_of(out["masks"][order, 0].float(), scores)
         preds.append(
             Prediction(
-                scores=out["scores"][order].float().cpu().numpy(),
+                scores=scores.cpu().numpy(),
                 boxes=out["boxes"][order].float().cpu().numpy(),
                 masks=masks.cpu().numpy(),
             )

@@ -22,8 +22,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 import torch
 
-from common.torch_runtime import autocast
-from maskrg.inference import Prediction
+from maskrg.inference import Prediction, predict
 
 if TYPE_CHECKING:
     from maskrg.data import Preprocessing
@@ -124,15 +123,12 @@ def predict_scene(
     if device.type == "cuda":
         torch.cuda.synchronize(device)
     start = time.perf_counter()
-    with autocast(device, precision):
-        (out,) = model([preprocessing.to_tensor(depth_m).to(device)])
-    order = torch.argsort(out["scores"].float(), descending=True)
-    scores = out["scores"][order].float()
-    masks = binarise(out["masks"][order, 0].float(), scores, rule)
-    pred = Prediction(
-        scores=scores.cpu().numpy(),
-        boxes=out["boxes"][order].float().cpu().numpy(),
-        masks=masks.cpu().numpy(),
+    (pred,) = predict(
+        model,
+        [preprocessing.to_tensor(depth_m)],
+        device,
+        precision,
+        lambda probabilities, scores: binarise(probabilities, scores, rule),
     )
     pred = keep_above_table(pred, depth_m, preprocessing.table_depth_m, rule.min_height_m)
     return pred, (time.perf_counter() - start) * 1000.0
