@@ -53,7 +53,9 @@ def rotation_theta(direction: int) -> torch.Tensor:
     return torch.tensor([[c, s, 0.0], [-s, c, 0.0]])
 
 
-@functools.lru_cache(maxsize=16)
+# 64 keys: a training step asks for the 16-direction set both ways, each single direction
+# both ways (the target network's evaluation) and a few replay batches' directions.
+@functools.lru_cache(maxsize=64)
 def rotation_grid(
     directions: tuple[int, ...], inverse: bool, height: int, width: int, device: torch.device
 ) -> torch.Tensor:

@@ -108,13 +108,10 @@ class Learner:
             q = (net or self.net)(*_tensors(colour, height, self.device), directions=directions)
         return q[0].float()
 
-    def label(self, t: Transition, store: StateStore) -> float:
-        """Eq. 3 with the current networks (recomputed at every replay)."""
-        return self.label_and_choice(t, store)[0]
-
     @torch.no_grad()
     def label_and_choice(self, t: Transition, store: StateStore) -> tuple[float, Push | None]:
-        """Eq. 3's label, and a*, the online network's greedy push in s' (None when terminal)."""
+        """Eq. 3's label with the current networks (recomputed at every replay), and a*, the
+        online network's greedy push in s' (None when terminal)."""
         if t.terminal:
             return q_target(t.reward, 0.0, True, self.cfg.gamma), None
         colour, height = store.load(t.next_state)

@@ -183,7 +183,8 @@ def test_a_non_terminal_label_bootstraps_from_the_online_choice(tmp_path):
 
     def label(target_net: PushQNet | None) -> float:
         opt = torch.optim.SGD(online.parameters(), lr=0.0)
-        return Learner(online, target_net, opt, CFG, torch.device("cpu"), "fp32").label(t, store)
+        learner = Learner(online, target_net, opt, CFG, torch.device("cpu"), "fp32")
+        return learner.label_and_choice(t, store)[0]
 
     gamma = CFG.gamma
     assert label(None) == pytest.approx(0.25 + gamma * float(q_online.max()), rel=1e-5)
