@@ -286,12 +286,16 @@ def plot_strip(rows: list[tuple[str, list[StripFrame]]], path: Path, title: str)
     # row's height, and the figure widened on the left for their lines.
     labels = [textwrap.fill(label, 24) for label, _ in rows]
     label_lines = max(label.count("\n") + 1 for label in labels)
+    height_in = 2.4 * len(rows)
     fig, axes = subplots(
         len(rows),
         n_cols,
-        figsize=(2.2 * n_cols + 0.4 + 0.16 * label_lines, 2.4 * len(rows)),
+        figsize=(2.2 * n_cols + 0.4 + 0.16 * label_lines, height_in),
         squeeze=False,
     )
+    # matplotlib's default top margin is a fraction of the height (12 %), which leaves inches of
+    # blank space under the title of a tall strip: keep a fixed 0.7 in for the title instead.
+    fig.subplots_adjust(top=1.0 - 0.7 / height_in)
     for axes_row, label, (_, frames) in zip(axes, labels, rows, strict=True):
         for j, ax in enumerate(axes_row):
             ax.set_xticks([])

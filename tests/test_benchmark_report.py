@@ -180,6 +180,25 @@ def test_plot_strip_rows_of_different_lengths(tmp_path):
         plot_strip([], tmp_path / "empty.png", "empty")
 
 
+def test_plot_strip_title_sits_on_a_tall_strip(tmp_path):
+    # Seven rows (Table I's policies) are 17 inches tall: a margin that is a fraction of the
+    # height left inches of white under the title. No band of white rows may be taller than the
+    # gap between two rows of frames.
+    frames = [
+        StripFrame(push=p, image=np.full((64, 64, 3), 40, np.uint8), score=0.5, n_false_neg=1)
+        for p in range(5)
+    ]
+    path = tmp_path / "fig4.png"
+    plot_strip([(f"policy {i}", frames) for i in range(7)], path, "seven rows")
+    img = _check_png(path)
+    white_rows = (img[..., :3] > 0.98).all(axis=(1, 2))
+    longest, run = 0, 0
+    for white in white_rows:
+        run = run + 1 if white else 0
+        longest = max(longest, run)
+    assert longest < 0.6 * 110  # pixels at the figures' 110 dpi: under 0.6 in
+
+
 def test_strip_frame_rejects_non_rgb_uint8():
     with pytest.raises(ValueError, match="H x W x 3 uint8"):
         StripFrame(push=0, image=np.zeros((8, 8), np.uint8), score=0.0, n_false_neg=0)
