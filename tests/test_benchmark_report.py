@@ -13,6 +13,7 @@ import matplotlib.image as mpimg
 import numpy as np
 import pytest
 
+from common.figures import DPI
 from pushdqn.metrics import summarize
 from pushdqn.report import (
     PAPER_TABLE1,
@@ -196,7 +197,7 @@ def test_plot_strip_title_sits_on_a_tall_strip(tmp_path):
     for white in white_rows:
         run = run + 1 if white else 0
         longest = max(longest, run)
-    assert longest < 0.6 * 110  # pixels at the figures' 110 dpi: under 0.6 in
+    assert longest < 0.6 * DPI  # under 0.6 in
 
 
 def test_strip_frame_rejects_non_rgb_uint8():
